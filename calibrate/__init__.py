@@ -1,0 +1,1 @@
+"""calibrate: fit the Smagorinsky constant (and XSPH epsilon) of jaxsph to front data."""

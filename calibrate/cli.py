@@ -1,0 +1,353 @@
+"""Command line: ``calibrate fit | gradcheck | profile``. Bad input: one line, exit 2.
+
+With no arguments, ``calibrate`` runs the README's main job: a 2D fit of C_S (and the
+gate delay t0) to the Koshizuka & Oka front at coarse resolution.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+from jaxsph.cli import EXIT_BAD_INPUT, UsageError, _nonneg, _Parser, _positive
+
+
+def _common(p):
+    p.add_argument(
+        "--data",
+        default="koshizuka-oka-1996",
+        help="dataset name (koshizuka-oka-1996, martin-moyce-1952-n2) or CSV file",
+    )
+    p.add_argument(
+        "--length",
+        type=_positive("length"),
+        default=None,
+        help="column width L (m) of a CSV dataset",
+    )
+    p.add_argument("--dim", type=int, default=2)
+    p.add_argument("--nx", type=int, default=10, help="fluid particles across the column")
+    p.add_argument("--dt", type=_positive("dt"), default=None, help="time step (s)")
+    p.add_argument("--model", default="les")
+    p.add_argument(
+        "--t-min",
+        type=_nonneg("t-min"),
+        default=0.0,
+        help="leave out data points before this time (s)",
+    )
+    p.add_argument(
+        "--tau", type=_positive("tau"), default=0.5, help="soft-front temperature in units of dx"
+    )
+    p.add_argument("--precision", default="float64")
+    p.add_argument("--json", default=None, help="write the result as JSON here")
+
+
+def build_parser():
+    p = _Parser(prog="calibrate", description="Fit C_S (and eps, t0) to surge-front data.")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    f = sub.add_parser("fit", help="fit parameters by gradient descent")
+    _common(f)
+    f.add_argument("--params", default="cs,t0", help="comma list from cs, eps, t0")
+    f.add_argument("--init-cs", type=_nonneg("init-cs"), default=0.13)
+    f.add_argument("--init-eps", type=_nonneg("init-eps"), default=0.5)
+    f.add_argument("--init-t0", type=float, default=0.0)
+    f.add_argument("--iterations", type=int, default=15)
+    f.add_argument("--learning-rate", type=_positive("learning-rate"), default=0.3)
+    f.add_argument(
+        "--synthetic",
+        type=_nonneg("synthetic"),
+        default=None,
+        help="twin experiment: the target is a run with this C_S",
+    )
+    f.add_argument("--plot", default=None, help="write a PNG of the fit here")
+    g = sub.add_parser("gradcheck", help="reverse-mode gradient against finite differences")
+    _common(g)
+    g.add_argument(
+        "--t-end",
+        type=_positive("t-end"),
+        default=None,
+        help="compare only data up to this time (s)",
+    )
+    g.add_argument("--cs", type=_nonneg("cs"), default=0.13)
+    g.add_argument("--eps", type=_nonneg("eps"), default=0.5)
+    r = sub.add_parser("profile", help="loss and gradient over a grid, in one vmapped call")
+    _common(r)
+    r.add_argument("--param", default="cs", help="cs, eps or t0")
+    r.add_argument(
+        "--values", default="0,0.05,0.1,0.15,0.2,0.25,0.3", help="comma-separated values"
+    )
+    r.add_argument("--plot", default=None)
+    return p
+
+
+def problem_from_args(a, t_end: float | None = None):
+    import jax
+
+    from calibrate import data as expdata
+    from calibrate.loss import Problem
+    from jaxsph.scenes import dam_break
+
+    if a.dim not in (2, 3):
+        raise UsageError(f"--dim must be 2 or 3, not {a.dim}")
+    if a.nx < 2:
+        raise UsageError(f"--nx must be at least 2, not {a.nx}")
+    if a.model not in ("sph", "xsph", "les"):
+        raise UsageError(f"unknown model {a.model!r}; choose sph, xsph or les")
+    if a.precision not in ("float32", "float64"):
+        raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
+    if a.precision == "float64":
+        jax.config.update("jax_enable_x64", True)
+    d = expdata.load(a.data, a.length)
+    if t_end is not None:
+        d = d.window(t_min=0.0)
+        keep = d.t <= t_end
+        if keep.sum() < 2:
+            raise UsageError(f"--t-end {t_end} leaves fewer than two data points")
+        import dataclasses
+
+        d = dataclasses.replace(d, T=d.T[keep], Z=d.Z[keep])
+    scene = dam_break(
+        dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt, precision=a.precision
+    )
+    if a.dt is not None:
+        from jaxsph.integrate import stable_dt
+
+        limit = min(stable_dt(scene.config, scene.params))
+        if a.dt > limit:
+            raise UsageError(f"--dt {a.dt:g} s is above the stability limit {limit:.3g} s")
+    pb = Problem(scene=scene, data=d, t_min=a.t_min, tau_dx=a.tau)
+    if len(pb.window.T) < 2:
+        raise UsageError("fewer than two data points are left in the window")
+    return pb
+
+
+def _write_json(path, obj):
+    if path:
+        with open(path, "w") as fh:
+            json.dump(obj, fh, indent=2)
+
+
+def cmd_gradcheck(a) -> int:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from calibrate.loss import make_loss
+
+    pb = problem_from_args(a, t_end=a.t_end)
+    dtype = pb.scene.dtype
+    theta = {"cs": jnp.asarray(a.cs, dtype), "eps": jnp.asarray(a.eps, dtype)}
+    loss = make_loss(pb)
+    vg = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    (val, _), g = vg(theta)
+    f = jax.jit(loss)
+    steps = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
+    out = {
+        "params": {},
+        "loss": float(val),
+        "n_steps": pb.n_blocks * pb.scene.config.rebuild_every,
+        "nx": a.nx,
+        "dim": a.dim,
+        "precision": a.precision,
+    }
+    for k in ("cs", "eps"):
+        fd = {}
+        for h in steps:
+            lp = float(f({**theta, k: theta[k] + h})[0])
+            lm = float(f({**theta, k: theta[k] - h})[0])
+            fd[f"{h:g}"] = (lp - lm) / (2 * h)
+        ad = float(g[k])
+        # The best-behaved step: where neighbouring step sizes agree most closely
+        # (truncation error falls with h, round-off and roughness grow as h shrinks).
+        vals = [fd[f"{h:g}"] for h in steps]
+        spread = [abs(vals[i] - vals[i + 1]) for i in range(len(vals) - 1)]
+        i = int(np.argmin(spread)) + 1
+        ref = vals[i]
+        rel = abs(ad - ref) / max(abs(ref), 1e-300)
+        out["params"][k] = {"ad": ad, "fd": fd, "best_step": steps[i], "rel_err": rel}
+        print(
+            f"{k:4s} AD {ad:+.6e}   " + "  ".join(f"FD({h:g}) {fd[f'{h:g}']:+.6e}" for h in steps)
+        )
+        print(f"     rel_err {rel:.2e} at step {steps[i]:g}")
+    print(f"loss {float(val):.6e}")
+    _write_json(a.json, out)
+    return 0
+
+
+def cmd_fit(a) -> int:
+    import numpy as np
+
+    from calibrate import data as expdata
+    from calibrate.fit import fit
+    from calibrate.loss import BOUNDS, front_history
+
+    names = [s.strip() for s in a.params.split(",") if s.strip()]
+    for k in names:
+        if k not in BOUNDS:
+            raise UsageError(f"cannot fit {k!r}; choose from cs, eps, t0")
+    if a.iterations < 0:
+        raise UsageError(f"--iterations must be >= 0, not {a.iterations}")
+    init = {"cs": a.init_cs, "eps": a.init_eps, "t0": a.init_t0}
+    for k in names:
+        lo, hi = BOUNDS[k]
+        if not lo <= init[k] <= hi:
+            raise UsageError(f"--init-{k.replace('_', '-')} {init[k]} is outside [{lo}, {hi}]")
+    pb = problem_from_args(a)
+    if a.synthetic is not None:
+        pb = synthetic_problem(pb, a.synthetic)
+    sc = pb.scene
+    theta0 = {k: init[k] for k in names}
+    sc0 = sc.with_params(**{k: v for k, v in init.items() if k in ("cs", "eps")})
+
+    def show(rec):
+        parts = "  ".join(f"{k} {rec[k]:.5f} (grad {rec['grad_' + k]:+.3e})" for k in names)
+        print(f"iter {rec['iteration']:3d}  loss {rec['loss']:.5e}  {parts}", flush=True)
+
+    print(
+        f"fitting {', '.join(names)} to {pb.data.name} (L = {pb.data.L} m): "
+        f"{sc.config.dim}D, nx {a.nx}, {sc.config.n_fluid} fluid particles, "
+        f"{pb.n_blocks * sc.config.rebuild_every} steps of {sc.config.dt:g} s",
+        flush=True,
+    )
+    res = fit(
+        dataclasses_replace(pb, scene=sc0),
+        theta0,
+        iterations=a.iterations,
+        learning_rate=a.learning_rate,
+        callback=show,
+    )
+    theta = {**{k: float(sc0.params._asdict()[k]) for k in ("cs", "eps")}, "t0": 0.0}
+    theta_fit = {**theta, **res.theta}
+
+    def rms(th):
+        p = sc0.params.replace(cs=th["cs"], eps=th["eps"])
+        t, x, _ = front_history(pb, p)
+        return expdata.front_rms(np.asarray(t), np.asarray(x), pb.window, shift=th["t0"]), (t, x)
+
+    rms0, h0 = rms(theta)
+    rms1, h1 = rms(theta_fit)
+    print("fitted: " + "  ".join(f"{k} {theta_fit[k]:.5f}" for k in ("cs", "eps", "t0")))
+    print(f"front RMS dZ: before {rms0:.4f}  after {rms1:.4f}   ({res.seconds:.1f} s)")
+    _write_json(
+        a.json,
+        {
+            "cs": theta_fit["cs"],
+            "eps": theta_fit["eps"],
+            "t0": theta_fit["t0"],
+            "loss_initial": res.loss_initial,
+            "loss_final": res.loss_final,
+            "rms_initial": rms0,
+            "rms_final": rms1,
+            "fitted": names,
+            "data": pb.data.name,
+            "nx": a.nx,
+            "dim": a.dim,
+            "history": res.history,
+        },
+    )
+    if a.plot:
+        plot_fit(a.plot, pb, h0, h1, theta, theta_fit, res.history)
+    return 0
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)
+
+
+def synthetic_problem(pb, cs_true: float):
+    """Replace the data by the model's own front with C_S = cs_true (t0 = 0)."""
+    import numpy as np
+
+    from calibrate.loss import front_history
+
+    p = pb.scene.params.replace(cs=cs_true)
+    t, x, _ = front_history(pb, p)
+    d = pb.window
+    z = np.interp(d.t, np.asarray(t), np.asarray(x)) / d.L
+    data = dataclasses_replace(d, Z=z, name=f"synthetic(cs={cs_true})")
+    return dataclasses_replace(pb, data=data, t_min=0.0)
+
+
+def plot_fit(path, pb, h0, h1, theta0, theta1, history):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    d = pb.window
+    scale = math.sqrt(2 * 9.81 / d.L)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    for (t, x), th, lab in ((h0, theta0, "before"), (h1, theta1, "after")):
+        ax.plot(
+            (np.asarray(t) + th["t0"]) * scale,
+            np.asarray(x) / d.L,
+            label=f"{lab}: C_S={th['cs']:.3f}, eps={th['eps']:.2f}, t0={th['t0'] * 1e3:.1f} ms",
+        )
+    ax.plot(d.T, d.Z, "ko", label=d.name)
+    ax.set_xlabel("T = t sqrt(2g/L)")
+    ax.set_ylabel("Z = x/L")
+    ax.legend(fontsize=8)
+    ax.set_title("surge front")
+    bx.semilogy([h["loss"] for h in history], "o-")
+    bx.set_xlabel("iteration")
+    bx.set_ylabel("loss (mean squared dZ)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def cmd_profile(a) -> int:
+    import numpy as np
+
+    from calibrate.fit import profile
+
+    if a.param not in ("cs", "eps", "t0"):
+        raise UsageError(f"--param must be cs, eps or t0, not {a.param!r}")
+    try:
+        values = [float(v) for v in a.values.split(",")]
+    except ValueError:
+        raise UsageError(f"--values must be comma-separated numbers: {a.values!r}") from None
+    pb = problem_from_args(a)
+    losses, grads = profile(pb, a.param, np.asarray(values))
+    print(f"{a.param:>8s}  {'loss':>12s}  {'dloss/d' + a.param:>14s}")
+    for v, l, g in zip(values, losses, grads, strict=True):
+        print(f"{v:8.4f}  {l:12.5e}  {g:+14.5e}")
+    _write_json(
+        a.json,
+        {"param": a.param, "values": values, "loss": losses.tolist(), "grad": grads.tolist()},
+    )
+    if a.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot(values, losses, "o-", label="loss")
+        dv = 0.3 * (max(values) - min(values)) / max(len(values), 2)
+        for v, l, g in zip(values, losses, grads, strict=True):
+            ax.plot([v - dv, v + dv], [l - g * dv, l + g * dv], "r-", lw=1)
+        ax.set_xlabel(a.param)
+        ax.set_ylabel("loss (mean squared dZ)")
+        ax.set_title("loss landscape; red: local gradient")
+        fig.tight_layout()
+        fig.savefig(a.plot, dpi=100)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        a = parser.parse_args(argv)
+        if a.command is None:
+            a = parser.parse_args(["fit"] + list(argv or []))
+        return {"fit": cmd_fit, "gradcheck": cmd_gradcheck, "profile": cmd_profile}[a.command](a)
+    except (UsageError, ValueError) as e:
+        print(f"calibrate: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""Command line: ``jaxsph run SCENE ...``. Bad input: one line on stderr, exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED = 3
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        raise UsageError(message)
+
+
+def _positive(name):
+    def parse(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, not {s!r}") from None
+        if not (v > 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name} must be positive, not {s}")
+        return v
+
+    return parse
+
+
+def _nonneg(name):
+    def parse(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, not {s!r}") from None
+        if not (v >= 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name} must be >= 0, not {s}")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from jaxsph.scenes import SCENES
+
+    p = _Parser(prog="jaxsph", description="Differentiable SPH (Ikenaga & Nakayama 2009).")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run a scene and write an HDF5 file")
+    r.add_argument("scene", help=f"one of: {', '.join(SCENES)}")
+    r.add_argument("--dim", type=int, default=2, help="2 or 3 (3: the paper's slab)")
+    r.add_argument("--model", default="les", help="sph, xsph or les")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--nx", type=int, default=None, help="fluid particles across the column")
+    g.add_argument("--dx", type=_positive("dx"), default=None, help="particle spacing (m)")
+    r.add_argument(
+        "--column-width",
+        type=_positive("column width"),
+        default=None,
+        help="column width L in m (default 0.146, Koshizuka)",
+    )
+    r.add_argument("--t-end", type=_positive("t-end"), default=1.0, help="end time (s)")
+    r.add_argument("--dt", type=_positive("dt"), default=None, help="time step (s)")
+    r.add_argument("--cs", type=_nonneg("cs"), default=None, help="Smagorinsky constant")
+    r.add_argument("--eps", type=_nonneg("eps"), default=None, help="XSPH epsilon")
+    r.add_argument(
+        "--save-every", type=_positive("save-every"), default=0.02, help="frame interval (s)"
+    )
+    r.add_argument("--precision", default="float32", help="float32 or float64")
+    r.add_argument("--out", required=True, help="output HDF5 file")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _scene_from_args(a):
+    from jaxsph.integrate import stable_dt
+    from jaxsph.scenes import KOSHIZUKA_L, SCENES
+
+    if a.scene not in SCENES:
+        raise UsageError(f"unknown scene {a.scene!r}; choose one of {', '.join(SCENES)}")
+    if a.dim not in (2, 3):
+        raise UsageError(f"--dim must be 2 or 3, not {a.dim}")
+    if a.model not in ("sph", "xsph", "les"):
+        raise UsageError(f"unknown model {a.model!r}; choose sph, xsph or les")
+    if a.precision not in ("float32", "float64"):
+        raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
+    L = a.column_width or KOSHIZUKA_L
+    if a.dx is not None:
+        nx = int(round(L / a.dx))
+        if nx < 2 or abs(nx * a.dx - L) > 1e-6 * L:
+            raise UsageError(f"--dx {a.dx} must divide the column width {L} m into >= 2 cells")
+    else:
+        nx = 20 if a.nx is None else a.nx
+    if nx < 2:
+        raise UsageError(f"--nx must be at least 2, not {nx}")
+    if a.save_every > a.t_end:
+        raise UsageError("--save-every must not exceed --t-end")
+    if a.precision == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    params = {k: v for k, v in (("cs", a.cs), ("eps", a.eps)) if v is not None}
+    scene = SCENES[a.scene](
+        dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params
+    )
+    limit = min(stable_dt(scene.config, scene.params))
+    if a.dt is not None:
+        if a.dt > limit:
+            raise UsageError(f"--dt {a.dt:g} s is above the stability limit {limit:.3g} s")
+        scene = scene.__class__(
+            config=scene.config.replace(dt=a.dt),
+            params=scene.params,
+            state=scene.state,
+            walls=scene.walls,
+            meta=scene.meta,
+        )
+    return scene
+
+
+def run(a) -> int:
+
+    import jaxsph
+    from jaxsph import boundary, io
+    from jaxsph.driver import SimulationError, simulate
+
+    try:
+        io.check_writable(a.out)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    scene = _scene_from_args(a)
+    c, m = scene.config, scene.meta
+    attrs = dict(
+        scene=m["scene"],
+        model=m["model"],
+        dim=c.dim,
+        dx=c.dx,
+        h=c.h,
+        dt=c.dt,
+        t_end=a.t_end,
+        g=c.g,
+        H0=m["H0"],
+        L=m["L"],
+        tank_length=m["tank_length"],
+        tank_height=m["tank_height"],
+        tank_width=m["tank_width"],
+        n_fluid=c.n_fluid,
+        n_wall=c.n_wall,
+        c0=c.c0,
+        rho0=c.rho0,
+        precision=a.precision,
+        version=jaxsph.__version__,
+        **{f"param_{k}": v for k, v in scene.params.as_dict().items()},
+    )
+    kinds = boundary.point_kinds(c)[: c.n_fluid + c.n_wall]
+    writer = io.Writer(a.out, attrs=attrs, kinds=kinds, n_fluid=c.n_fluid, dim=c.dim)
+    status = 0
+    try:
+        res = simulate(
+            scene,
+            t_end=a.t_end,
+            save_every=a.save_every,
+            writer=writer,
+            progress=not a.no_progress,
+            log=lambda s: print(s, file=sys.stderr),
+        )
+        writer.set_attrs(
+            n_steps=res.n_steps, t_end=res.t_end, compile_s=res.compile_s, run_s=res.run_s
+        )
+    except SimulationError as e:
+        print(f"jaxsph: {e}; {a.out} holds every frame before it", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"jaxsph: interrupted; {a.out} holds every completed frame", file=sys.stderr)
+        return 130
+    finally:
+        writer.close()
+    print(summary(res, precision=a.precision))
+    return status
+
+
+def summary(res, *, precision: str) -> str:
+    import numpy as np
+
+    from calibrate import data as expdata
+
+    c, m = res.scene.config, res.scene.meta
+    L = m["L"]
+    lines = [
+        f"scene {m['scene']}  model {m['model']}  dim {c.dim}  {precision}",
+        f"particles: {c.n_fluid} fluid, {c.n_wall} wall"
+        + (f", {c.n_ghost} slip images" if c.n_ghost else ""),
+        f"steps {res.n_steps} (dt {c.dt:.3g} s, t_end {res.t_end:.4g} s)",
+        f"compile {res.compile_s:.2f} s, run {res.run_s:.2f} s, "
+        f"{res.particle_steps_per_s / 1e6:.3f} M fluid-particle-steps/s",
+    ]
+    for msg in res.log:
+        lines.append(f"note: {msg}")
+    if m["scene"] != "dam-break":
+        return "\n".join(lines)
+    scale = np.sqrt(2 * c.g / L)
+    lines.append("front:   T = t sqrt(2g/L)    Z = x/L")
+    T_end = res.t_end * scale
+    for T in np.arange(0.0, T_end + 1e-9, 0.25):
+        z = np.interp(T / scale, res.front_t, res.front_x) / L
+        lines.append(f"  T {T:6.2f}   Z {z:6.3f}")
+    for name in expdata.NAMES:
+        d = expdata.load(name)
+        if abs(d.L - L) < 1e-9:
+            rms = expdata.front_rms(res.front_t, res.front_x, d)
+            s, rms_s = expdata.best_shift_rms(res.front_t, res.front_x, d)
+            lines.append(
+                f"front RMS dZ vs {name}: {rms:.3f}  (best shift {s * 1e3:+.1f} ms: {rms_s:.3f})"
+            )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        a = parser.parse_args(argv)
+        if a.command == "run":
+            return run(a)
+        if a.command == "bench":
+            from jaxsph.bench import main as bench_main
+
+            return bench_main(a)
+    except UsageError as e:
+        print(f"jaxsph: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as e:
+        print(f"jaxsph: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,213 @@
+"""The host loop: the only impure part of jaxsph.
+
+It runs the compiled rollout chunk by chunk, and between chunks it
+* handles neighbour-list overflow (grow the capacity, recompile, re-run the chunk) and
+  a broken skin (halve the rebuild interval, re-run), saying so in the log;
+* stops with a message naming step, time, particle and quantity when a value is not
+  finite or a particle has left the tank;
+* appends the front history and a frame to the HDF5 writer, if one is given.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.integrate import rollout
+from jaxsph.neighbors import CELL_OVERFLOW, NEIGHBOR_OVERFLOW
+from jaxsph.physics import pressure
+from jaxsph.scenes.base import Scene
+from jaxsph.state import Config, State
+
+
+class SimulationError(RuntimeError):
+    """A run stopped because the state became invalid; the message says where."""
+
+
+def hard_front(config: Config, state: State):
+    """Surge front x (m) from the inner face of the left wall: max fluid x + dx / 2."""
+    return jnp.max(state.position[:, 0]) + 0.5 * config.dx
+
+
+def _observe(config: Config, state: State):
+    return hard_front(config, state), jnp.max(jnp.linalg.norm(state.velocity, axis=-1))
+
+
+@dataclasses.dataclass
+class RunResult:
+    scene: Scene  # with the final config (capacities may have grown)
+    state: State
+    front_t: np.ndarray
+    front_x: np.ndarray
+    n_steps: int
+    t_end: float
+    compile_s: float
+    run_s: float
+    log: list[str]
+
+    @property
+    def particle_steps_per_s(self) -> float:
+        return self.scene.config.n_fluid * self.n_steps / max(self.run_s, 1e-12)
+
+
+def _grow(config: Config, flags: int) -> tuple[Config, str]:
+    if flags & CELL_OVERFLOW:
+        new = config.replace(cell_cap=int(math.ceil(config.cell_cap * 1.5)) + 1)
+        return new, f"cell capacity {config.cell_cap} -> {new.cell_cap}"
+    if flags & NEIGHBOR_OVERFLOW:
+        new = config.replace(k_cap=int(math.ceil(config.k_cap * 1.3)) + 1)
+        return new, f"neighbour capacity {config.k_cap} -> {new.k_cap}"
+    if config.rebuild_every == 1:
+        raise SimulationError(
+            "particles move more than half the neighbour skin in one step: dt is too large"
+        )
+    new = config.replace(rebuild_every=max(1, config.rebuild_every // 2))
+    return new, f"skin exceeded: rebuild every {config.rebuild_every} -> {new.rebuild_every} steps"
+
+
+def check_state(scene: Scene, state: State, *, step: int, t: float) -> None:
+    """Raise SimulationError naming the first non-finite value or escaped particle."""
+    for name in ("position", "velocity", "density"):
+        a = np.asarray(getattr(state, name))
+        bad = ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SimulationError(
+                f"step {step} (t = {t:.4f} s): particle {i} has a non-finite {name}"
+            )
+    m = scene.meta
+    if "tank_length" not in m:
+        return
+    x = np.asarray(state.position)
+    tol = scene.config.dx
+    out = (x[:, 0] < -tol) | (x[:, 0] > m["tank_length"] + tol) | (x[:, 1] < -tol)
+    if scene.config.dim == 3:
+        out |= (x[:, 2] < -tol) | (x[:, 2] > m["tank_width"] + tol)
+    if out.any():
+        i = int(np.argmax(out))
+        raise SimulationError(
+            f"step {step} (t = {t:.4f} s): particle {i} left the tank at position "
+            f"{np.array2string(x[i], precision=4)} m"
+        )
+
+
+def simulate(
+    scene: Scene,
+    *,
+    t_end: float,
+    save_every: float = 0.02,
+    writer=None,
+    progress: bool = False,
+    log: Callable[[str], None] | None = None,
+) -> RunResult:
+    """Run ``scene`` to ``t_end`` (rounded up to whole chunks of ``save_every``)."""
+    if not t_end > 0:
+        raise ValueError(f"t_end must be positive, not {t_end}")
+    if not save_every > 0:
+        raise ValueError(f"save_every must be positive, not {save_every}")
+    config = scene.config
+    messages: list[str] = []
+
+    def say(msg: str) -> None:
+        messages.append(msg)
+        if log:
+            log(msg)
+
+    chunk_steps = max(1, int(round(save_every / config.dt)))
+    rebuild = min(config.rebuild_every, chunk_steps)
+    while chunk_steps % rebuild:
+        rebuild -= 1
+    config = config.replace(rebuild_every=rebuild)
+    n_chunks = max(1, int(math.ceil(t_end / (chunk_steps * config.dt) - 1e-9)))
+    walls = np.asarray(scene.walls)
+
+    def frame(state: State, t: float) -> None:
+        if writer is None:
+            return
+        pos = np.concatenate([np.asarray(state.position), walls])
+        vel = np.concatenate([np.asarray(state.velocity), np.zeros_like(walls)])
+        rho = np.concatenate([np.asarray(state.density), np.full(len(walls), config.rho0)])
+        writer.add_frame(
+            t,
+            position=pos,
+            velocity=vel,
+            density=rho,
+            pressure=np.asarray(pressure(config, jnp.asarray(rho))),
+        )
+
+    compiled: dict = {}
+
+    def runner(cfg: Config):
+        key = cfg
+        if key not in compiled:
+            t0 = time.perf_counter()
+            fn = jax.jit(rollout, static_argnames=("config", "n_blocks", "observe", "remat"))
+            args = (cfg, scene.params, state, scene.walls)
+            kw = dict(n_blocks=chunk_steps // cfg.rebuild_every, observe=_observe, remat=False)
+            compiled[key] = fn.lower(*args, **kw).compile()
+            timing["compile"] += time.perf_counter() - t0
+        return compiled[key]
+
+    timing = {"compile": 0.0, "run": 0.0}
+    state = scene.state
+    front_t, front_x = [np.zeros(1)], [np.asarray([float(hard_front(config, state))])]
+    if writer is not None:
+        writer.add_front(front_t[0], front_x[0])
+    frame(state, 0.0)
+    bar = _progress(n_chunks * chunk_steps) if progress else None
+    step = 0
+    try:
+        for _ in range(n_chunks):
+            while True:
+                fn = runner(config)
+                t0 = time.perf_counter()
+                new, (fx, vmax), flags = fn(scene.params, state, scene.walls)
+                fx = np.asarray(fx)
+                timing["run"] += time.perf_counter() - t0
+                flags = int(flags)
+                if flags == 0:
+                    break
+                config, what = _grow(config, flags)
+                say(f"step {step}: {what}; re-running the chunk")
+            n_blocks = chunk_steps // config.rebuild_every
+            t_blocks = (step + config.rebuild_every * np.arange(1, n_blocks + 1)) * config.dt
+            step += chunk_steps
+            t = step * config.dt
+            check_state(scene, new, step=step, t=t)
+            state = new
+            front_t.append(t_blocks)
+            front_x.append(fx.astype(float))
+            if writer is not None:
+                writer.add_front(t_blocks, fx)
+            frame(state, t)
+            if bar is not None:
+                bar.update(chunk_steps)
+                bar.set_postfix(
+                    front=f"{fx[-1] / scene.meta.get('L', 1.0):.2f}L", vmax=f"{float(vmax[-1]):.2f}"
+                )
+    finally:
+        if bar is not None:
+            bar.close()
+    return RunResult(
+        scene=dataclasses.replace(scene, config=config),
+        state=state,
+        front_t=np.concatenate(front_t),
+        front_x=np.concatenate(front_x),
+        n_steps=step,
+        t_end=step * config.dt,
+        compile_s=timing["compile"],
+        run_s=timing["run"],
+        log=messages,
+    )
+
+
+def _progress(total: int):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit="step", dynamic_ncols=True)

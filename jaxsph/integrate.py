@@ -1,0 +1,138 @@
+"""Time integration: Monaghan's predictor-corrector step and the rematerialised rollout.
+
+The rollout is ``lax.scan`` over *blocks*. A block rebuilds the neighbour table once
+and then takes ``config.rebuild_every`` steps with it; after each step it tracks the
+largest displacement since the build and flags SKIN_EXCEEDED when it passes half the
+skin. Blocks are grouped into checkpointed chunks and every step is checkpointed, so
+reverse-mode memory grows like (blocks / chunk + chunk + rebuild_every) states plus one
+step's residuals, not with the number of steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from jaxsph import boundary
+from jaxsph.neighbors import SKIN_EXCEEDED, Table, build_table
+from jaxsph.physics import rates
+from jaxsph.state import Config, Params, State
+
+Observe = Callable[[Config, State], object]
+
+
+def _axpy(a, x: State, y) -> State:
+    return State(*(xi + a * yi for xi, yi in zip(x, y, strict=True)))
+
+
+def pc_step(config: Config, params: Params, state: State, walls, table: Table) -> State:
+    """One predictor-corrector step (section 3; Monaghan 1989).
+
+    predict phi^{n+1/2} = phi^n + dt/2 R(phi^n); correct phi^{n+1/2} = phi^n +
+    dt/2 R(phi^{n+1/2}); final phi^{n+1} = 2 phi^{n+1/2} - phi^n. Positions move with
+    the XSPH velocity where XSPH is on.
+    """
+    half = 0.5 * config.dt
+    r0 = rates(config, params, state, walls, table)
+    mid = _axpy(half, state, r0)
+    r1 = rates(config, params, mid, walls, table)
+    corrected = _axpy(half, state, r1)
+    return State(*(2.0 * c - s for c, s in zip(corrected, state, strict=True)))
+
+
+def neighbor_table(config: Config, state: State, walls) -> Table:
+    """Neighbour table of the fluid particles, with cutoff 2h + skin."""
+    points, _, _ = boundary.extend(config, state, walls)
+    return build_table(
+        points,
+        config.n_fluid,
+        grid=config.grid,
+        r_cut=config.r_list,
+        cell_cap=config.cell_cap,
+        k_cap=config.k_cap,
+    )
+
+
+def block(config: Config, params: Params, state: State, walls, remat: bool = True):
+    """Rebuild the table, then take ``rebuild_every`` steps. Returns (state, flags)."""
+    table = neighbor_table(config, jax.lax.stop_gradient(state), walls)
+    x0 = jax.lax.stop_gradient(state.position)
+
+    def body(carry, _):
+        s, dmax = carry
+        s = pc_step(config, params, s, walls, table)
+        disp = jnp.max(jnp.sum((jax.lax.stop_gradient(s.position) - x0) ** 2, axis=-1))
+        return (s, jnp.maximum(dmax, disp)), None
+
+    body = jax.checkpoint(body) if remat else body
+    zero = jnp.zeros((), state.position.dtype)
+    (state, dmax2), _ = jax.lax.scan(body, (state, zero), None, length=config.rebuild_every)
+    flags = table.flags | jnp.where(dmax2 > (0.5 * config.skin) ** 2, SKIN_EXCEEDED, 0)
+    return state, flags
+
+
+def _chunk_size(n: int) -> int:
+    """A divisor of n near sqrt(n), for the two-level checkpointed scan."""
+    best = 1
+    for c in range(1, int(math.isqrt(n)) + 1):
+        if n % c == 0:
+            best = c
+    return best
+
+
+def rollout(
+    config: Config,
+    params: Params,
+    state: State,
+    walls,
+    n_blocks: int,
+    observe: Observe | None = None,
+    remat: bool = True,
+):
+    """Advance ``n_blocks * rebuild_every`` steps.
+
+    Returns (final state, observations stacked over blocks (n_blocks, ...), flags), where
+    observations are ``observe(config, state)`` after each block (None if not given) and
+    flags is the OR of every block's overflow bits (neighbors.CELL_OVERFLOW etc.).
+    Pure and jit/grad/vmap compatible; config, n_blocks, observe and remat are static.
+    """
+
+    def one(carry, _):
+        s, flags = carry
+        s, f = block(config, params, s, walls, remat)
+        obs = observe(config, s) if observe is not None else None
+        return (s, flags | f), obs
+
+    inner = _chunk_size(n_blocks) if remat else 1
+    carry0 = (state, jnp.zeros((), jnp.int32))
+    if inner <= 1:
+        (state, flags), obs = jax.lax.scan(one, carry0, None, length=n_blocks)
+        return state, obs, flags
+
+    def chunk(carry, _):
+        return jax.lax.scan(one, carry, None, length=inner)
+
+    (state, flags), obs = jax.lax.scan(
+        jax.checkpoint(chunk), carry0, None, length=n_blocks // inner
+    )
+    obs = jax.tree.map(lambda a: a.reshape((n_blocks,) + a.shape[2:]), obs)
+    return state, obs, flags
+
+
+def stable_dt(config: Config, params: Params, *, v_max: float = 0.0, nu_t_max: float = 0.0):
+    """The step limits of section 3, in s: (acoustic, body force, viscous).
+
+    acoustic 0.3 h / (c0 + v_max); force 0.3 sqrt(h / g); viscous 0.125 h^2 / (nu + nu_t).
+    With v_max = 0 this is the limit at the start of a run from rest.
+    """
+    h = config.h
+    acoustic = 0.3 * h / (config.c0 + v_max)
+    force = 0.3 * math.sqrt(h / config.g) if config.physics.gravity else math.inf
+    nu = float(params.nu) + nu_t_max if config.physics.viscosity != "none" else 0.0
+    if config.physics.artificial:
+        nu += float(params.alpha) * config.c0 * h / (2 * (config.dim + 2))
+    viscous = 0.125 * h**2 / nu if nu > 0 else math.inf
+    return acoustic, force, viscous

@@ -1,0 +1,150 @@
+"""Rates of change of the fluid state for a given neighbour table.
+
+One call computes every pair quantity (r_ab, |r_ab|, W, grad W) once and shares it
+between the velocity-gradient pass (for the Smagorinsky nu_t), the continuity,
+momentum and XSPH sums. Only the terms that ``config.physics`` switches on are traced.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxsph import boundary
+from jaxsph.kernel import cubic_spline, cubic_spline_dr
+from jaxsph.neighbors import Table
+from jaxsph.state import Config, Params, State
+
+
+class Rates(NamedTuple):
+    """d/dt of the state: dx/dt = v_hat (N, d), dv/dt (N, d), drho/dt (N,)."""
+
+    position: jax.Array
+    velocity: jax.Array
+    density: jax.Array
+
+
+def pressure(config: Config, density):
+    """Tait equation of state (eq. 22): p = B ((rho / rho0)^gamma - 1), in Pa."""
+    return config.B * ((density / config.rho0) ** config.gamma - 1.0)
+
+
+class Pairs(NamedTuple):
+    """Per-pair geometry, shapes (N, K[, d]); entries outside ``mask`` are zero."""
+
+    r_ab: jax.Array
+    r2: jax.Array  # |r_ab|^2, safe (1 where masked)
+    q: jax.Array
+    w: jax.Array
+    grad_w: jax.Array
+    fluid: jax.Array  # pair with a fluid or ghost particle
+    wall: jax.Array  # pair with a wall particle
+
+
+def pair_geometry(config: Config, x_a, x_b, table: Table, kinds) -> Pairs:
+    """Kernel values and gradients for every table entry (double-where safe at r = 0)."""
+    r_ab = x_a[:, None, :] - x_b
+    r2_raw = jnp.sum(r_ab * r_ab, axis=-1)
+    valid = table.mask & (r2_raw > 0.0)
+    r2 = jnp.where(valid, r2_raw, 1.0)
+    r = jnp.sqrt(r2)
+    q = r / config.h
+    w = jnp.where(valid, cubic_spline(q, config.h, config.dim), 0.0)
+    dwdr = jnp.where(valid, cubic_spline_dr(q, config.h, config.dim), 0.0)
+    grad_w = (dwdr / r)[..., None] * r_ab
+    is_wall = kinds == boundary.WALL
+    return Pairs(r_ab, r2, q, w, grad_w, valid & ~is_wall, valid & is_wall)
+
+
+def velocity_gradient(config: Config, v_a, v_b, rho_b, pairs: Pairs):
+    """(grad v)_a = sum_b (m_b / rho_b) (v_b - v_a) (x) grad_a W_ab (eq. 27), (N, d, d) in 1/s.
+
+    Element [a, i, j] is d v_i / d x_j. Walls are left out.
+    """
+    vol = jnp.where(pairs.fluid, config.mass / rho_b, 0.0)
+    dv = v_b - v_a[:, None, :]
+    return jnp.einsum("nk,nki,nkj->nij", vol, dv, pairs.grad_w)
+
+
+def strain_rate_norm(grad_v):
+    """|S| = sqrt(2 S_ij S_ij) with S = (grad v + grad v^T) / 2, (N,) in 1/s; zero-safe."""
+    s = 0.5 * (grad_v + jnp.swapaxes(grad_v, -1, -2))
+    s2 = 2.0 * jnp.sum(s * s, axis=(-1, -2))
+    pos = s2 > 0.0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s2, 1.0)), 0.0)
+
+
+def eddy_viscosity(config: Config, params: Params, grad_v):
+    """Smagorinsky nu_t = (C_S Delta)^2 |S| with Delta = delta_h * h (eq. 26), (N,) in m^2/s."""
+    return (params.cs * params.delta_h * config.h) ** 2 * strain_rate_norm(grad_v)
+
+
+def rates(config: Config, params: Params, state: State, walls, table: Table) -> Rates:
+    """Right-hand sides of eqs. (12), (18) and (20) for all fluid particles.
+
+    walls: (Nw, d) wall positions. table: neighbours of the fluid particles among all
+    points (see boundary.py for the layout).
+    """
+    ph = config.physics
+    m = config.mass
+    pos, vel, rho = boundary.extend(config, state, walls)
+    kinds = jnp.asarray(boundary.point_kinds(config))[table.index]
+    x_a, v_a, rho_a = state.position, state.velocity, state.density
+    v_b, rho_b = vel[table.index], rho[table.index]
+    pairs = pair_geometry(config, x_a, pos[table.index], table, kinds)
+    v_ab = v_a[:, None, :] - v_b
+    vr = jnp.sum(v_ab * pairs.r_ab, axis=-1)
+    rho_bar = 0.5 * (rho_a[:, None] + rho_b)
+    eta2 = 0.01 * config.h**2
+
+    # Continuity (eq. 18 without the density-correlation term), raw velocities.
+    drho = m * jnp.sum(jnp.where(pairs.fluid, jnp.sum(v_ab * pairs.grad_w, -1), 0.0), axis=1)
+
+    # Pressure gradient (eq. 20); walls act through their repulsive force instead.
+    p_a = pressure(config, rho_a)
+    p_b = pressure(config, rho_b)
+    pterm = jnp.where(pairs.fluid, p_a[:, None] / rho_a[:, None] ** 2 + p_b / rho_b**2, 0.0)
+    acc = -m * jnp.sum(pterm[..., None] * pairs.grad_w, axis=1)
+
+    visc_pairs = pairs.fluid | pairs.wall if ph.wall_friction else pairs.fluid
+    if ph.visc_pairs == "approaching":
+        visc_pairs = visc_pairs & (vr < 0.0)
+
+    if ph.viscosity != "none":
+        nu_ab = params.nu
+        if ph.les:
+            nu_t = eddy_viscosity(config, params, velocity_gradient(config, v_a, v_b, rho_b, pairs))
+            nu_t_b = boundary.extend_scalar(config, nu_t)[table.index]
+            # Wall partners carry no eddy viscosity of their own: use the fluid's.
+            nu_t_b = jnp.where(pairs.wall, nu_t[:, None], nu_t_b)
+            nu_ab = nu_ab + 0.5 * (nu_t[:, None] + nu_t_b)
+        if ph.viscosity == "pi":
+            coef = params.k_visc * nu_ab * vr / (rho_bar * (pairs.r2 + eta2))
+            coef = jnp.where(visc_pairs, coef, 0.0)
+            acc = acc + m * jnp.sum(coef[..., None] * pairs.grad_w, axis=1)
+        else:  # morris
+            rdw = jnp.sum(pairs.r_ab * pairs.grad_w, axis=-1)
+            mask = pairs.fluid | pairs.wall if ph.wall_friction else pairs.fluid
+            coef = 4.0 * nu_ab * rdw / ((rho_a[:, None] + rho_b) * (pairs.r2 + eta2))
+            coef = jnp.where(mask, coef, 0.0)
+            acc = acc + m * jnp.sum(coef[..., None] * v_ab, axis=1)
+
+    if ph.artificial:
+        coef = params.alpha * config.c0 * config.h * vr / (rho_bar * (pairs.r2 + eta2))
+        coef = jnp.where(visc_pairs, coef, 0.0)
+        acc = acc + m * jnp.sum(coef[..., None] * pairs.grad_w, axis=1)
+
+    if config.n_wall:
+        acc = acc + boundary.wall_repulsion(
+            config, params.wall_k, pairs.r_ab, pairs.r2, pairs.q, pairs.wall
+        )
+    if ph.gravity:
+        acc = acc.at[:, 1].add(-config.g)
+
+    dx = v_a
+    if ph.xsph:
+        wx = jnp.where(pairs.fluid, pairs.w / rho_bar, 0.0)
+        dx = v_a + params.eps * m * jnp.sum(wx[..., None] * (-v_ab), axis=1)
+    return Rates(position=dx, velocity=acc, density=drho)

@@ -1,0 +1,145 @@
+"""What every scene builds: (config, params, state, walls) plus host-side metadata."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import boundary
+from jaxsph.integrate import stable_dt
+from jaxsph.neighbors import make_grid, suggest_capacity
+from jaxsph.state import Config, Params, Physics, State, make_params
+
+H_OVER_DX = 1.3  # [decision] PHYSICS.md: the paper does not give h / dx
+SKIN_OVER_H = 0.5
+# [decision] Monaghan-Kajtar K = g H0 = 0.005 c0^2 (PHYSICS.md: of order g H0).
+WALL_K_OVER_C2 = 0.0075
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """A ready-to-run case.
+
+    config: static Config; params: Params; state: initial State; walls: (Nw, d) array.
+    meta: host-side facts for output (name, L, H0, tank size, ...), plain Python values.
+    """
+
+    config: Config
+    params: Params
+    state: State
+    walls: jax.Array
+    meta: dict
+
+    def with_params(self, **kw) -> Scene:
+        return dataclasses.replace(self, params=self.params.replace(**kw))
+
+    @property
+    def dtype(self):
+        return self.state.position.dtype
+
+
+def check_dtype(precision: str):
+    """The jnp dtype for 'float32' / 'float64'; float64 needs jax_enable_x64."""
+    if precision == "float32":
+        return jnp.float32
+    if precision == "float64":
+        if not jax.config.jax_enable_x64:
+            raise ValueError(
+                "float64 needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first"
+            )
+        return jnp.float64
+    raise ValueError(f"precision must be float32 or float64, not {precision!r}")
+
+
+def lattice(counts, dx: float, origin=None) -> np.ndarray:
+    """Cell-centred lattice points ((i + 1/2) dx, ...) for the given counts per axis."""
+    axes = [(np.arange(n) + 0.5) * dx for n in counts]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(counts))
+    return pts if origin is None else pts + np.asarray(origin)
+
+
+def hydrostatic_density(y, *, depth: float, rho0: float, c0: float, gamma: float = 7.0, g=9.81):
+    """Density that balances gravity under the Tait EOS: p = rho0 g (depth - y)."""
+    B = rho0 * c0**2 / gamma
+    return rho0 * (1.0 + rho0 * g * np.maximum(depth - y, 0.0) / B) ** (1.0 / gamma)
+
+
+def assemble(
+    *,
+    fluid: np.ndarray,
+    velocity: np.ndarray | None = None,
+    density: np.ndarray,
+    walls: np.ndarray,
+    dx: float,
+    rho0: float,
+    c0: float,
+    dt: float | None,
+    physics: Physics,
+    box_lo,
+    box_hi,
+    v_scale: float,
+    images=(),
+    dtype=jnp.float32,
+    params: dict | None = None,
+    meta: dict | None = None,
+    capacity_margin: float = 1.4,
+) -> Scene:
+    """Build the Config (grid, capacities, rebuild interval) and the pytrees of a scene.
+
+    box_lo, box_hi: the region the cell grid covers (points outside are clipped into
+    edge cells, which stays correct). v_scale: the speed (m/s) used to choose how many
+    steps a neighbour table is reused; a run that moves faster is caught by the skin
+    check and re-run with a shorter interval.
+    """
+    dim = fluid.shape[1]
+    h = H_OVER_DX * dx
+    skin = SKIN_OVER_H * h
+    n_wall = walls.shape[0]
+    k_visc = 2.0 * (dim + 2)
+    defaults = dict(wall_k=WALL_K_OVER_C2 * c0**2, k_visc=k_visc)
+    defaults.update(params or {})
+    prm: Params = make_params(dtype=dtype, **defaults)
+    grid = make_grid(box_lo, box_hi, 2.0 * h + skin)
+    proto = Config(
+        dim=dim,
+        dx=dx,
+        h=h,
+        mass=rho0 * dx**dim,
+        rho0=rho0,
+        c0=c0,
+        dt=1.0,
+        n_fluid=fluid.shape[0],
+        n_wall=n_wall,
+        grid=grid,
+        cell_cap=1,
+        k_cap=1,
+        skin=skin,
+        rebuild_every=1,
+        physics=physics,
+        images=tuple(images),
+    )
+    if dt is None:
+        dt = min(1.0e-4, 0.999 * min(stable_dt(proto, prm)))
+    vel = np.zeros_like(fluid) if velocity is None else velocity
+    state = State(
+        position=jnp.asarray(fluid, dtype),
+        velocity=jnp.asarray(vel, dtype),
+        density=jnp.asarray(density, dtype),
+    )
+    walls_j = jnp.asarray(walls.reshape(-1, dim), dtype)
+    points, _, _ = boundary.extend(proto, state, walls_j)
+    cell_cap, k_cap = suggest_capacity(
+        np.asarray(points), fluid.shape[0], grid=grid, r_cut=proto.r_list, margin=capacity_margin
+    )
+    rebuild = max(1, min(50, int(0.5 * skin / (max(v_scale, 1e-12) * dt))))
+    config = proto.replace(dt=float(dt), cell_cap=cell_cap, k_cap=k_cap, rebuild_every=rebuild)
+    return Scene(config=config, params=prm, state=state, walls=walls_j, meta=dict(meta or {}))
+
+
+def speed_of_sound(depth: float, g: float = 9.81) -> float:
+    """c0 = 10 sqrt(2 g H0), i.e. B = 200 rho0 g H0 / gamma (eqs. 22-23)."""
+    return 10.0 * math.sqrt(2.0 * g * depth)

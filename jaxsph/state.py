@@ -1,0 +1,194 @@
+"""The three objects every function takes: static ``Config``, differentiable ``Params``,
+and the particle ``State``.
+
+* ``State`` holds fluid particles only (walls never move); every leaf is float and
+  batched over particles, so ``jax.grad`` and ``jax.vmap`` see nothing else.
+* ``Params`` holds every continuous constant a user may want to fit, as scalar
+  arrays: these are what ``jax.grad`` differentiates.
+* ``Config`` is a frozen, hashable dataclass passed as a static argument. It says
+  which physics terms are on, so a term that is off is never traced or compiled, and
+  it carries the geometry constants and the neighbour-list capacities.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+MODELS = ("sph", "xsph", "les")
+
+
+class State(NamedTuple):
+    """Fluid particles. position and velocity (N, d) in m and m/s; density (N,) kg/m^3."""
+
+    position: jax.Array
+    velocity: jax.Array
+    density: jax.Array
+
+
+class Params(NamedTuple):
+    """Differentiable model constants (scalars).
+
+    cs: Smagorinsky constant C_S (eq. 26), dimensionless.
+    eps: XSPH coefficient epsilon (eq. 25), dimensionless.
+    nu: molecular kinematic viscosity, m^2/s.
+    alpha: Monaghan artificial-viscosity coefficient (baseline model), dimensionless.
+    delta_h: LES filter width over h (the paper's Delta = 4h), dimensionless.
+    wall_k: Monaghan-Kajtar wall force constant K, m^2/s^2.
+    k_visc: constant in front of nu in the Pi_ab term (eq. 21), dimensionless.
+    """
+
+    cs: jax.Array
+    eps: jax.Array
+    nu: jax.Array
+    alpha: jax.Array
+    delta_h: jax.Array
+    wall_k: jax.Array
+    k_visc: jax.Array
+
+    def replace(self, **kw) -> Params:
+        return self._replace(**{k: jnp.asarray(v, dtype=self.cs.dtype) for k, v in kw.items()})
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self._asdict().items()}
+
+
+@dataclasses.dataclass(frozen=True)
+class Physics:
+    """Which terms are compiled into the rate function.
+
+    viscosity: 'pi' (eq. 21, K_visc nu (v.r)/(rho (r^2+eta^2))), 'morris' (the Morris /
+        Lo & Shao Laplacian) or 'none'.
+    visc_pairs: 'approaching' (as printed: only pairs with v_ab . r_ab < 0) or 'all';
+        applies to the 'pi' form and to the artificial viscosity.
+    artificial: Monaghan's artificial viscosity alpha c0 h (the `sph` baseline).
+    xsph: particles move with the XSPH-smoothed velocity (eq. 25, explicit form).
+    les: Smagorinsky eddy viscosity nu_t = (C_S Delta)^2 |S| added to nu (eq. 26).
+    wall_friction: the viscous term also acts between fluid and (resting) wall particles.
+    gravity: g = 9.81 m/s^2 downwards along axis 1 (y, in 2D and 3D).
+    """
+
+    viscosity: str = "pi"
+    visc_pairs: str = "approaching"
+    artificial: bool = False
+    xsph: bool = True
+    les: bool = True
+    wall_friction: bool = True
+    gravity: bool = True
+
+    def __post_init__(self):
+        if self.viscosity not in ("pi", "morris", "none"):
+            raise ValueError(f"unknown viscosity form {self.viscosity!r}")
+        if self.visc_pairs not in ("approaching", "all"):
+            raise ValueError(f"unknown visc_pairs {self.visc_pairs!r}")
+
+
+def preset(model: str, **overrides) -> Physics:
+    """The paper's three models: 'sph' (Monaghan's original, Fig. 4), 'xsph' and 'les'
+    (the paper's proposal, Fig. 5). Keyword overrides switch single terms."""
+    if model == "sph":
+        base = Physics(viscosity="none", artificial=True, xsph=False, les=False)
+    elif model == "xsph":
+        base = Physics(viscosity="pi", artificial=False, xsph=True, les=False)
+    elif model == "les":
+        base = Physics(viscosity="pi", artificial=False, xsph=True, les=True)
+    else:
+        raise ValueError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
+    return dataclasses.replace(base, **overrides)
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """Static cell-list geometry: origin lo (m), cell side (m), cells per axis."""
+
+    lo: tuple[float, ...]
+    cell: float
+    shape: tuple[int, ...]
+
+    @property
+    def n_cells(self) -> int:
+        n = 1
+        for s in self.shape:
+            n *= s
+        return n
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static description of a simulation; hashable, so it is a jit static argument.
+
+    dim: 2 or 3. dx: initial particle spacing (m); h: smoothing length (m).
+    mass: fluid particle mass (kg); rho0 (kg/m^3), c0 (m/s), gamma: Tait EOS (eq. 22-23).
+    dt: time step (s). n_fluid, n_wall: particle counts. wall_beta: boundary spacing is
+    dx / wall_beta. images: the mirror images that make perfect-slip planes; each image
+    is a tuple of (axis, plane position) reflections applied in turn (one reflection
+    for a plane, two for the corner image of two planes).
+    grid, cell_cap, k_cap, skin, rebuild_every: the neighbour list (see neighbors.py).
+    """
+
+    dim: int
+    dx: float
+    h: float
+    mass: float
+    rho0: float
+    c0: float
+    dt: float
+    n_fluid: int
+    n_wall: int
+    grid: Grid
+    cell_cap: int
+    k_cap: int
+    skin: float
+    rebuild_every: int
+    physics: Physics = Physics()
+    gamma: float = 7.0
+    g: float = 9.81
+    wall_beta: float = 2.0
+    images: tuple[tuple[tuple[int, float], ...], ...] = ()
+
+    @property
+    def n_ghost(self) -> int:
+        return self.n_fluid * len(self.images)
+
+    @property
+    def n_points(self) -> int:
+        return self.n_fluid + self.n_wall + self.n_ghost
+
+    @property
+    def r_list(self) -> float:
+        return 2.0 * self.h + self.skin
+
+    @property
+    def B(self) -> float:
+        """Tait stiffness B = rho0 c0^2 / gamma (Pa)."""
+        return self.rho0 * self.c0**2 / self.gamma
+
+    def replace(self, **kw) -> Config:
+        return dataclasses.replace(self, **kw)
+
+
+def make_params(
+    *,
+    cs: float = 0.13,
+    eps: float = 0.5,
+    nu: float = 1.0e-6,
+    alpha: float = 0.1,
+    delta_h: float = 4.0,
+    wall_k: float,
+    k_visc: float,
+    dtype=jnp.float32,
+) -> Params:
+    """Params with the paper's defaults; every leaf is a scalar array of ``dtype``."""
+    vals = dict(
+        cs=cs,
+        eps=eps,
+        nu=nu,
+        alpha=alpha,
+        delta_h=delta_h,
+        wall_k=wall_k,
+        k_visc=k_visc,
+    )
+    return Params(**{k: jnp.asarray(v, dtype=dtype) for k, v in vals.items()})
