@@ -50,17 +50,22 @@ def taylor_green(
         ((0, side), (1, 0.0)),
         ((0, side), (1, side)),
     )
+    # Start from the vortex's own pressure, p = rho U^2 / 4 (cos 2kx + cos 2ky), so no
+    # acoustic transient is launched; densities from the Tait EOS.
+    c0 = speed / mach
+    p0 = 1000.0 * speed**2 / 4.0 * (np.cos(2 * k * x[:, 0]) + np.cos(2 * k * x[:, 1]))
+    rho = 1000.0 * (1.0 + 7.0 * p0 / (1000.0 * c0**2)) ** (1.0 / 7.0)
     margin = 1.5 * side
     p = dict(nu=nu)
     p.update(params or {})
     return assemble(
         fluid=x,
         velocity=vel,
-        density=np.full(len(x), 1000.0),
+        density=rho,
         walls=np.zeros((0, 2)),
         dx=dx,
         rho0=1000.0,
-        c0=speed / mach,
+        c0=c0,
         dt=None,
         physics=phys,
         box_lo=[-margin + side / 2] * 2,

@@ -99,6 +99,7 @@ def assemble(
     h = H_OVER_DX * dx
     skin = SKIN_OVER_H * h
     n_wall = walls.shape[0]
+    # [decision] K_visc = 2 (d + 2), the continuum value (Monaghan 2005).
     k_visc = 2.0 * (dim + 2)
     defaults = dict(wall_k=WALL_K_OVER_C2 * c0**2, k_visc=k_visc)
     defaults.update(params or {})

@@ -1,0 +1,53 @@
+"""Calibration: the soft front, gradients against finite differences, and a twin fit."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from calibrate import data
+from calibrate.cli import main as calibrate_main
+from calibrate.front import soft_max
+
+
+def test_soft_front_converges_to_the_hard_maximum():
+    x = jnp.asarray(np.random.default_rng(0).uniform(0, 1, 500))
+    errs = [float(soft_max(x, tau)) - float(jnp.max(x)) for tau in (1e-2, 1e-3, 1e-4)]
+    assert all(e >= 0 for e in errs)
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-3
+
+
+def test_datasets_load_with_their_length_scale():
+    ko = data.load("koshizuka-oka-1996")
+    mm = data.load("martin-moyce-1952-n2")
+    assert ko.L == 0.146 and mm.L == 0.05715
+    assert ko.Z[0] == 1.0 and np.all(np.diff(ko.T) > 0)
+    with pytest.raises(ValueError, match="unknown dataset"):
+        data.load("nope")
+
+
+def test_gradcheck_ad_matches_finite_differences(tmp_path):
+    out = tmp_path / "g.json"
+    rc = calibrate_main(["gradcheck", "--nx", "6", "--dt", "2e-4", "--t-end", "0.1",
+                         "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["params"]["cs"]["rel_err"] <= 0.05
+    assert abs(res["params"]["cs"]["ad"]) > 0
+
+
+def test_synthetic_twin_recovers_cs(tmp_path):
+    out = tmp_path / "fit.json"
+    rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0.2",
+                         "--init-cs", "0.1", "--params", "cs", "--iterations", "12",
+                         "--learning-rate", "0.5", "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["cs"] == pytest.approx(0.2, rel=0.05)
+    assert res["loss_final"] < res["loss_initial"]
+
+
+def test_fit_rejects_bad_input(capsys):
+    assert calibrate_main(["fit", "--params", "cs,zeta"]) == 2
+    assert "zeta" in capsys.readouterr().err
