@@ -64,15 +64,14 @@ def extend_scalar(config: Config, fluid_values, wall_value: float = 0.0):
     return jnp.concatenate(parts)
 
 
-def wall_repulsion(config: Config, wall_k, r_ab, r2, q, is_wall):
-    """Monaghan-Kajtar repulsive acceleration on each fluid particle, (N, d) in m/s^2.
+def wall_coefficient(config: Config, wall_k, r2, q, is_wall):
+    """Monaghan-Kajtar repulsion per pair as a coefficient of r_ak, (N, K) in 1/s^2.
 
     f_ak = (K / beta) r_ak / |r_ak|^2 W_MK(q) 2 m_k / (m_a + m_k), with equal fluid and
-    wall masses so the mass factor is 1. r_ab (N, K, d), r2 (N, K) made safe by the
-    caller (no zeros), is_wall (N, K) bool.
+    wall masses so the mass factor is 1; the force is this coefficient times r_ak.
+    r2 (N, K) made safe by the caller (no zeros), is_wall (N, K) bool.
     """
-    coef = jnp.where(is_wall, wendland_wall(q) / r2, 0.0) * (wall_k / config.wall_beta)
-    return jnp.sum(coef[..., None] * r_ab, axis=1)
+    return jnp.where(is_wall, wendland_wall(q) / r2, 0.0) * (wall_k / config.wall_beta)
 
 
 def wall_line(a, b, spacing: float, *, include_end: bool = True) -> np.ndarray:

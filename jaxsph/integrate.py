@@ -53,6 +53,7 @@ def neighbor_table(config: Config, state: State, walls) -> Table:
         r_cut=config.r_list,
         cell_cap=config.cell_cap,
         k_cap=config.k_cap,
+        wall_range=(config.n_fluid, config.n_fluid + config.n_wall),
     )
 
 

@@ -45,4 +45,3 @@ def wendland_wall(q):
     """
     t = jnp.clip(2.0 - q, 0.0)
     return (1.77 / 32.0) * (1.0 + 2.5 * q + 2.0 * q**2) * t**5
-

@@ -33,10 +33,13 @@ class Table(NamedTuple):
     index: (Nq, K) int32 indices into the point array; padding entries repeat the
         query's own index. mask: (Nq, K) bool, True for real neighbours.
     count: (Nq,) neighbours found before truncation. flags: int32 overflow bitmask.
+    wall: (Nq, K) bool, True where the partner is a wall particle (index in
+    [wall_lo, wall_hi)).
     """
 
     index: jax.Array
     mask: jax.Array
+    wall: jax.Array
     count: jax.Array
     flags: jax.Array
 
@@ -71,7 +74,14 @@ def _ravel(c, shape):
 
 
 def build_table(
-    points, n_query: int, *, grid: Grid, r_cut: float, cell_cap: int, k_cap: int
+    points,
+    n_query: int,
+    *,
+    grid: Grid,
+    r_cut: float,
+    cell_cap: int,
+    k_cap: int,
+    wall_range: tuple[int, int] = (0, 0),
 ) -> Table:
     """Neighbours within ``r_cut`` of the first ``n_query`` points, among all points.
 
@@ -111,7 +121,8 @@ def build_table(
     index = jnp.broadcast_to(rows[:, None], (n_query, k_cap + 1))
     index = index.at[rows[:, None], col].set(cand)[:, :k_cap]
     mask = jnp.arange(k_cap)[None, :] < jnp.minimum(count, k_cap)[:, None]
-    return Table(index=index.astype(jnp.int32), mask=mask, count=count, flags=flags)
+    wall = mask & (index >= wall_range[0]) & (index < wall_range[1])
+    return Table(index=index.astype(jnp.int32), mask=mask, wall=wall, count=count, flags=flags)
 
 
 def brute_force(points, n_query: int, r_cut: float) -> list[set[int]]:

@@ -43,7 +43,7 @@ class Pairs(NamedTuple):
     wall: jax.Array  # pair with a wall particle
 
 
-def pair_geometry(config: Config, x_a, x_b, table: Table, kinds) -> Pairs:
+def pair_geometry(config: Config, x_a, x_b, table: Table) -> Pairs:
     """Kernel values and gradients for every table entry (double-where safe at r = 0)."""
     r_ab = x_a[:, None, :] - x_b
     r2_raw = jnp.sum(r_ab * r_ab, axis=-1)
@@ -54,8 +54,7 @@ def pair_geometry(config: Config, x_a, x_b, table: Table, kinds) -> Pairs:
     w = jnp.where(valid, cubic_spline(q, config.h, config.dim), 0.0)
     dwdr = jnp.where(valid, cubic_spline_dr(q, config.h, config.dim), 0.0)
     grad_w = (dwdr / r)[..., None] * r_ab
-    is_wall = kinds == boundary.WALL
-    return Pairs(r_ab, r2, q, w, grad_w, valid & ~is_wall, valid & is_wall)
+    return Pairs(r_ab, r2, q, w, grad_w, valid & ~table.wall, valid & table.wall)
 
 
 def velocity_gradient(config: Config, v_a, v_b, rho_b, pairs: Pairs):
@@ -89,24 +88,31 @@ def rates(config: Config, params: Params, state: State, walls, table: Table) -> 
     """
     ph = config.physics
     m = config.mass
+    d = config.dim
     pos, vel, rho = boundary.extend(config, state, walls)
-    kinds = jnp.asarray(boundary.point_kinds(config))[table.index]
+    # One gather of everything a partner contributes: position, velocity, density and
+    # p / rho^2 (the EOS power is taken per particle, not per pair).
+    packed = jnp.concatenate([pos, vel, rho[:, None], (pressure(config, rho) / rho**2)[:, None]], 1)
+    gathered = packed[table.index]
+    x_b, v_b = gathered[..., :d], gathered[..., d : 2 * d]
+    rho_b, pr_b = gathered[..., 2 * d], gathered[..., 2 * d + 1]
     x_a, v_a, rho_a = state.position, state.velocity, state.density
-    v_b, rho_b = vel[table.index], rho[table.index]
-    pairs = pair_geometry(config, x_a, pos[table.index], table, kinds)
+    pairs = pair_geometry(config, x_a, x_b, table)
     v_ab = v_a[:, None, :] - v_b
     vr = jnp.sum(v_ab * pairs.r_ab, axis=-1)
     rho_bar = 0.5 * (rho_a[:, None] + rho_b)
     eta2 = 0.01 * config.h**2
 
+    # Every pair term is a coefficient times grad W, v_ab or r_ab. They are summed over
+    # partners in a single reduction, so XLA evaluates the pair geometry once instead of
+    # once per sum.
+    zero = jnp.zeros_like(pairs.r2)
     # Continuity (eq. 18 without the density-correlation term), raw velocities.
-    drho = m * jnp.sum(jnp.where(pairs.fluid, jnp.sum(v_ab * pairs.grad_w, -1), 0.0), axis=1)
-
+    c_rho = jnp.where(pairs.fluid, m * jnp.sum(v_ab * pairs.grad_w, -1), 0.0)
     # Pressure gradient (eq. 20); walls act through their repulsive force instead.
-    p_a = pressure(config, rho_a)
-    p_b = pressure(config, rho_b)
-    pterm = jnp.where(pairs.fluid, p_a[:, None] / rho_a[:, None] ** 2 + p_b / rho_b**2, 0.0)
-    acc = -m * jnp.sum(pterm[..., None] * pairs.grad_w, axis=1)
+    pr_a = pressure(config, rho_a) / rho_a**2
+    c_grad = jnp.where(pairs.fluid, -m * (pr_a[:, None] + pr_b), 0.0)
+    c_vel = zero
 
     visc_pairs = pairs.fluid | pairs.wall if ph.wall_friction else pairs.fluid
     if ph.visc_pairs == "approaching":
@@ -122,29 +128,28 @@ def rates(config: Config, params: Params, state: State, walls, table: Table) -> 
             nu_ab = nu_ab + 0.5 * (nu_t[:, None] + nu_t_b)
         if ph.viscosity == "pi":
             coef = params.k_visc * nu_ab * vr / (rho_bar * (pairs.r2 + eta2))
-            coef = jnp.where(visc_pairs, coef, 0.0)
-            acc = acc + m * jnp.sum(coef[..., None] * pairs.grad_w, axis=1)
+            c_grad = c_grad + jnp.where(visc_pairs, m * coef, 0.0)
         else:  # morris
             rdw = jnp.sum(pairs.r_ab * pairs.grad_w, axis=-1)
             mask = pairs.fluid | pairs.wall if ph.wall_friction else pairs.fluid
             coef = 4.0 * nu_ab * rdw / ((rho_a[:, None] + rho_b) * (pairs.r2 + eta2))
-            coef = jnp.where(mask, coef, 0.0)
-            acc = acc + m * jnp.sum(coef[..., None] * v_ab, axis=1)
+            c_vel = jnp.where(mask, m * coef, 0.0)
 
     if ph.artificial:
         coef = params.alpha * config.c0 * config.h * vr / (rho_bar * (pairs.r2 + eta2))
-        coef = jnp.where(visc_pairs, coef, 0.0)
-        acc = acc + m * jnp.sum(coef[..., None] * pairs.grad_w, axis=1)
+        c_grad = c_grad + jnp.where(visc_pairs, m * coef, 0.0)
 
+    pair_acc = c_grad[..., None] * pairs.grad_w + c_vel[..., None] * v_ab
     if config.n_wall:
-        acc = acc + boundary.wall_repulsion(
-            config, params.wall_k, pairs.r_ab, pairs.r2, pairs.q, pairs.wall
-        )
+        c_wall = boundary.wall_coefficient(config, params.wall_k, pairs.r2, pairs.q, pairs.wall)
+        pair_acc = pair_acc + c_wall[..., None] * pairs.r_ab
+    parts = [pair_acc, c_rho[..., None]]
+    if ph.xsph:
+        c_x = jnp.where(pairs.fluid, params.eps * m * pairs.w / rho_bar, 0.0)
+        parts.append(c_x[..., None] * (-v_ab))
+    total = jnp.sum(jnp.concatenate(parts, axis=-1), axis=1)
+    acc, drho = total[:, :d], total[:, d]
+    dx = v_a + total[:, d + 1 :] if ph.xsph else v_a
     if ph.gravity:
         acc = acc.at[:, 1].add(-config.g)
-
-    dx = v_a
-    if ph.xsph:
-        wx = jnp.where(pairs.fluid, pairs.w / rho_bar, 0.0)
-        dx = v_a + params.eps * m * jnp.sum(wx[..., None] * (-v_ab), axis=1)
     return Rates(position=dx, velocity=acc, density=drho)

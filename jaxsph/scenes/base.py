@@ -86,7 +86,7 @@ def assemble(
     dtype=jnp.float32,
     params: dict | None = None,
     meta: dict | None = None,
-    capacity_margin: float = 1.4,
+    capacity_margin: float = 1.2,
 ) -> Scene:
     """Build the Config (grid, capacities, rebuild interval) and the pytrees of a scene.
 

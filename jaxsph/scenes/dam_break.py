@@ -43,9 +43,11 @@ def tank_walls(
     outline = np.concatenate([bottom, left, right])
     if dim == 2:
         return outline
+    # Across the slab the wall layers are dx apart: the fluid has no motion to resolve
+    # there, and a denser sheet would only multiply the neighbour count.
     lo, hi = z_span
-    nz = int(round((hi - lo) / ds))
-    zs = lo + ds * np.arange(nz + 1)
+    nz = int(round((hi - lo) / dx))
+    zs = lo + dx * np.arange(nz + 1)
     return np.concatenate([np.column_stack([outline, np.full(len(outline), z)]) for z in zs])
 
 
@@ -69,7 +71,7 @@ def _slab(dim: int, dx: float, layers: int):
     if dim == 2:
         return 0.0, (), None
     width = layers * dx
-    reach = 2.0 * 1.3 * dx * 1.5
+    reach = 2.0 * 1.3 * dx + 0.5 * dx
     return width, (((2, 0.0),), ((2, width),)), (-reach, width + reach)
 
 
