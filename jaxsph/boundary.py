@@ -56,6 +56,32 @@ def extend(config: Config, state: State, walls):
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
 
 
+def slip_bounds(config: Config) -> dict[int, tuple[float, float]]:
+    """{axis: (lo, hi)} of the slip planes; the fluid lies between each pair."""
+    planes: dict[int, list[float]] = {}
+    for image in config.images:
+        if len(image) == 1:
+            axis, plane = image[0]
+            planes.setdefault(axis, []).append(plane)
+    return {a: (min(p), max(p)) for a, p in planes.items() if len(p) == 2}
+
+
+def reflect_into_slip_box(config: Config, state: State) -> State:
+    """Specular reflection of any particle that stepped through a slip plane.
+
+    The mirror ghosts repel a particle only through pressure, which vanishes at a free
+    surface; a perfect-slip wall is also impermeable, so a crossing is undone here.
+    """
+    x, v = state.position, state.velocity
+    for axis, (lo, hi) in slip_bounds(config).items():
+        xa, va = x[:, axis], v[:, axis]
+        below, above = xa < lo, xa > hi
+        xa = jnp.where(below, 2.0 * lo - xa, jnp.where(above, 2.0 * hi - xa, xa))
+        va = jnp.where(below | above, -va, va)
+        x, v = x.at[:, axis].set(xa), v.at[:, axis].set(va)
+    return state._replace(position=x, velocity=v)
+
+
 def extend_scalar(config: Config, fluid_values, wall_value: float = 0.0):
     """A per-particle scalar (Nf,) extended to all points: walls get ``wall_value``,
     ghosts their parent's value."""

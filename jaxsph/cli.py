@@ -73,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--precision", default="float32", help="float32 or float64")
     r.add_argument("--out", required=True, help="output HDF5 file")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b = sub.add_parser("bench", help="speed against error over a matrix of runs")
+    b.add_argument("--quick", action="store_true", help="the small matrix (minutes)")
+    b.add_argument("--json", default=None, help="write the rows as JSON here")
+    b.add_argument("--markdown", default=None, help="write a Markdown table here")
+    b.add_argument("--plot", default=None, help="write the error-against-time plot here")
+    b.add_argument("--row", default=None, help=argparse.SUPPRESS)
     return p
 
 

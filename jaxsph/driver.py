@@ -50,6 +50,7 @@ class RunResult:
     compile_s: float
     run_s: float
     log: list[str]
+    frames: list[dict] = dataclasses.field(default_factory=list)
 
     @property
     def particle_steps_per_s(self) -> float:
@@ -105,8 +106,14 @@ def simulate(
     writer=None,
     progress: bool = False,
     log: Callable[[str], None] | None = None,
+    keep_frames: bool = False,
 ) -> RunResult:
-    """Run ``scene`` to ``t_end`` (rounded up to whole chunks of ``save_every``)."""
+    """Run ``scene`` to ``t_end`` (rounded up to whole chunks of ``save_every``).
+
+    writer: an io.Writer that receives the front and a frame every ``save_every``;
+    keep_frames: also keep those frames in memory (RunResult.frames: dicts of t and
+    fluid position, velocity, density as numpy arrays), for notebooks.
+    """
     if not t_end > 0:
         raise ValueError(f"t_end must be positive, not {t_end}")
     if not save_every > 0:
@@ -127,7 +134,13 @@ def simulate(
     n_chunks = max(1, int(math.ceil(t_end / (chunk_steps * config.dt) - 1e-9)))
     walls = np.asarray(scene.walls)
 
+    kept: list[dict] = []
+
     def frame(state: State, t: float) -> None:
+        if keep_frames:
+            kept.append(dict(t=t, position=np.asarray(state.position),
+                             velocity=np.asarray(state.velocity),
+                             density=np.asarray(state.density)))  # fmt: skip
         if writer is None:
             return
         pos = np.concatenate([np.asarray(state.position), walls])
@@ -204,6 +217,7 @@ def simulate(
         compile_s=timing["compile"],
         run_s=timing["run"],
         log=messages,
+        frames=kept,
     )
 
 

@@ -15,6 +15,8 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import PartitionSpec as P
 
 from jaxsph import boundary
 from jaxsph.neighbors import SKIN_EXCEEDED, Table, build_table
@@ -24,8 +26,22 @@ from jaxsph.state import Config, Params, State
 Observe = Callable[[Config, State], object]
 
 
+AXIS = "p"  # mesh axis of the particle shards
+
+
 def _axpy(a, x: State, y) -> State:
     return State(*(xi + a * yi for xi, yi in zip(x, y, strict=True)))
+
+
+def _sharded(config: Config) -> bool:
+    return config.shards > 1
+
+
+def _full(config: Config, local: State) -> State:
+    """All fluid particles from this shard's rows (identity without sharding)."""
+    if not _sharded(config):
+        return local
+    return State(*(jax.lax.all_gather(x, AXIS, tiled=True) for x in local))
 
 
 def pc_step(config: Config, params: Params, state: State, walls, table: Table) -> State:
@@ -33,33 +49,46 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table) -
 
     predict phi^{n+1/2} = phi^n + dt/2 R(phi^n); correct phi^{n+1/2} = phi^n +
     dt/2 R(phi^{n+1/2}); final phi^{n+1} = 2 phi^{n+1/2} - phi^n. Positions move with
-    the XSPH velocity where XSPH is on.
+    the XSPH velocity where XSPH is on. Inside a sharded rollout ``state`` and
+    ``table`` are this shard's rows; partners come from the all-gathered state.
     """
     half = 0.5 * config.dt
-    r0 = rates(config, params, state, walls, table)
-    mid = _axpy(half, state, r0)
-    r1 = rates(config, params, mid, walls, table)
-    corrected = _axpy(half, state, r1)
-    return State(*(2.0 * c - s for c, s in zip(corrected, state, strict=True)))
+    axis = AXIS if _sharded(config) else None
+
+    def rate(s):
+        return rates(config, params, _full(config, s), walls, table, rows=s, axis_name=axis)
+
+    mid = _axpy(half, state, rate(state))
+    corrected = _axpy(half, state, rate(mid))
+    new = State(*(2.0 * c - s for c, s in zip(corrected, state, strict=True)))
+    return boundary.reflect_into_slip_box(config, new) if config.images else new
 
 
-def neighbor_table(config: Config, state: State, walls) -> Table:
-    """Neighbour table of the fluid particles, with cutoff 2h + skin."""
+def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=None) -> Table:
+    """Neighbour table of fluid particles query_start ... (all by default) among all
+    points, with cutoff 2h + skin. ``state`` holds every fluid particle."""
     points, _, _ = boundary.extend(config, state, walls)
     return build_table(
         points,
-        config.n_fluid,
+        config.n_fluid if n_query is None else n_query,
         grid=config.grid,
         r_cut=config.r_list,
         cell_cap=config.cell_cap,
         k_cap=config.k_cap,
         wall_range=(config.n_fluid, config.n_fluid + config.n_wall),
+        query_start=query_start,
     )
 
 
 def block(config: Config, params: Params, state: State, walls, remat: bool = True):
     """Rebuild the table, then take ``rebuild_every`` steps. Returns (state, flags)."""
-    table = neighbor_table(config, jax.lax.stop_gradient(state), walls)
+    full = _full(config, jax.lax.stop_gradient(state))
+    if _sharded(config):
+        n_local = state.position.shape[0]
+        start = jax.lax.axis_index(AXIS) * n_local
+        table = neighbor_table(config, full, walls, query_start=start, n_query=n_local)
+    else:
+        table = neighbor_table(config, full, walls)
     x0 = jax.lax.stop_gradient(state.position)
 
     def body(carry, _):
@@ -69,9 +98,12 @@ def block(config: Config, params: Params, state: State, walls, remat: bool = Tru
         return (s, jnp.maximum(dmax, disp)), None
 
     body = jax.checkpoint(body) if remat else body
-    zero = jnp.zeros((), state.position.dtype)
+    zero = jnp.zeros_like(x0[0, 0])  # derived from the rows, so it is per-shard too
     (state, dmax2), _ = jax.lax.scan(body, (state, zero), None, length=config.rebuild_every)
-    flags = table.flags | jnp.where(dmax2 > (0.5 * config.skin) ** 2, SKIN_EXCEEDED, 0)
+    skin = jnp.where(dmax2 > (0.5 * config.skin) ** 2, SKIN_EXCEEDED, 0)
+    flags = (table.flags | skin).astype(jnp.int32)
+    if _sharded(config):
+        flags = jax.lax.pmax(flags, AXIS)
     return state, flags
 
 
@@ -99,28 +131,48 @@ def rollout(
     observations are ``observe(config, state)`` after each block (None if not given) and
     flags is the OR of every block's overflow bits (neighbors.CELL_OVERFLOW etc.).
     Pure and jit/grad/vmap compatible; config, n_blocks, observe and remat are static.
+
+    With config.shards > 1 the whole scan runs under shard_map: each device owns a
+    block of fluid rows, and the state is all-gathered before every rate evaluation
+    (two per step) and every observation.
     """
 
     def one(carry, _):
         s, flags = carry
         s, f = block(config, params, s, walls, remat)
-        obs = observe(config, s) if observe is not None else None
+        obs = observe(config, _full(config, s)) if observe is not None else None
         return (s, flags | f), obs
 
-    inner = _chunk_size(n_blocks) if remat else 1
-    carry0 = (state, jnp.zeros((), jnp.int32))
-    if inner <= 1:
-        (state, flags), obs = jax.lax.scan(one, carry0, None, length=n_blocks)
+    def scan(params, state, walls):
+        inner = _chunk_size(n_blocks) if remat else 1
+        carry0 = (state, jnp.zeros((), jnp.int32))
+        if inner <= 1:
+            (state, flags), obs = jax.lax.scan(one, carry0, None, length=n_blocks)
+            return state, obs, flags
+
+        def chunk(carry, _):
+            return jax.lax.scan(one, carry, None, length=inner)
+
+        (state, flags), obs = jax.lax.scan(
+            jax.checkpoint(chunk), carry0, None, length=n_blocks // inner
+        )
+        obs = jax.tree.map(lambda a: a.reshape((n_blocks,) + a.shape[2:]), obs)
         return state, obs, flags
 
-    def chunk(carry, _):
-        return jax.lax.scan(one, carry, None, length=inner)
-
-    (state, flags), obs = jax.lax.scan(
-        jax.checkpoint(chunk), carry0, None, length=n_blocks // inner
+    if not _sharded(config):
+        return scan(params, state, walls)
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[: config.shards]), (AXIS,))
+    rows = P(AXIS)
+    fn = jax.shard_map(
+        scan,
+        mesh=mesh,
+        in_specs=(P(), State(rows, rows, rows), P()),
+        out_specs=(State(rows, rows, rows), P(), P()),
+        # Observations and flags are computed from all-gathered or pmax-reduced values,
+        # so they are replicated; the checker cannot see through all_gather.
+        check_vma=False,
     )
-    obs = jax.tree.map(lambda a: a.reshape((n_blocks,) + a.shape[2:]), obs)
-    return state, obs, flags
+    return fn(params, state, walls)
 
 
 def stable_dt(config: Config, params: Params, *, v_max: float = 0.0, nu_t_max: float = 0.0):

@@ -82,12 +82,14 @@ def build_table(
     cell_cap: int,
     k_cap: int,
     wall_range: tuple[int, int] = (0, 0),
+    query_start=0,
 ) -> Table:
-    """Neighbours within ``r_cut`` of the first ``n_query`` points, among all points.
+    """Neighbours within ``r_cut`` of points query_start ... query_start + n_query - 1,
+    among all points.
 
-    points: (P, d) positions in m. Candidates come from the 3^d cells around each
-    query; they are filtered by distance here, once per rebuild, so the force loops
-    only see the (Nq, k_cap) table.
+    points: (P, d) positions in m. query_start may be traced (a shard's offset).
+    Candidates come from the 3^d cells around each query; they are filtered by distance
+    here, once per rebuild, so the force loops only see the (Nq, k_cap) table.
     """
     dim = points.shape[1]
     n_points = points.shape[0]
@@ -99,7 +101,9 @@ def build_table(
     flags = jnp.where(jnp.max(counts) > cell_cap, CELL_OVERFLOW, 0)
 
     offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=dim)), dtype=jnp.int32)
-    qc = coords[:n_query, None, :] + offsets[None]  # (Nq, 3^d, d)
+    q_coords = jax.lax.dynamic_slice_in_dim(coords, query_start, n_query)
+    q_points = jax.lax.dynamic_slice_in_dim(points, query_start, n_query)
+    qc = q_coords[:, None, :] + offsets[None]  # (Nq, 3^d, d)
     inside = jnp.all((qc >= 0) & (qc < jnp.asarray(grid.shape)), axis=-1)
     qcid = _ravel(jnp.clip(qc, 0, jnp.asarray(grid.shape) - 1), grid.shape)
     slot = jnp.arange(cell_cap, dtype=jnp.int32)
@@ -109,8 +113,9 @@ def build_table(
     ok = ok.reshape(n_query, -1)
 
     rows = jnp.arange(n_query, dtype=jnp.int32)
-    d = points[:n_query, None, :] - points[cand]
-    ok &= (jnp.sum(d * d, axis=-1) < r_cut * r_cut) & (cand != rows[:, None])
+    ids = rows + query_start
+    d = q_points[:, None, :] - points[cand]
+    ok &= (jnp.sum(d * d, axis=-1) < r_cut * r_cut) & (cand != ids[:, None])
 
     count = jnp.sum(ok, axis=1, dtype=jnp.int32)
     flags |= jnp.where(jnp.max(count) > k_cap, NEIGHBOR_OVERFLOW, 0)
@@ -118,11 +123,11 @@ def build_table(
     # discard column k_cap that is dropped.
     col = jnp.cumsum(ok, axis=1) - 1
     col = jnp.where(ok & (col < k_cap), col, k_cap)
-    index = jnp.broadcast_to(rows[:, None], (n_query, k_cap + 1))
+    index = jnp.broadcast_to(ids[:, None], (n_query, k_cap + 1)).astype(jnp.int32)
     index = index.at[rows[:, None], col].set(cand)[:, :k_cap]
     mask = jnp.arange(k_cap)[None, :] < jnp.minimum(count, k_cap)[:, None]
     wall = mask & (index >= wall_range[0]) & (index < wall_range[1])
-    return Table(index=index.astype(jnp.int32), mask=mask, wall=wall, count=count, flags=flags)
+    return Table(index=index, mask=mask, wall=wall, count=count, flags=flags.astype(jnp.int32))
 
 
 def brute_force(points, n_query: int, r_cut: float) -> list[set[int]]:

@@ -80,11 +80,21 @@ def eddy_viscosity(config: Config, params: Params, grad_v):
     return (params.cs * params.delta_h * config.h) ** 2 * strain_rate_norm(grad_v)
 
 
-def rates(config: Config, params: Params, state: State, walls, table: Table) -> Rates:
-    """Right-hand sides of eqs. (12), (18) and (20) for all fluid particles.
+def rates(
+    config: Config,
+    params: Params,
+    state: State,
+    walls,
+    table: Table,
+    rows: State | None = None,
+    axis_name: str | None = None,
+) -> Rates:
+    """Right-hand sides of eqs. (12), (18) and (20) for the fluid particles of ``table``.
 
     walls: (Nw, d) wall positions. table: neighbours of the fluid particles among all
-    points (see boundary.py for the layout).
+    points (see boundary.py for the layout). By default the table covers every fluid
+    particle; inside a shard_map it covers one shard's ``rows`` (their State), and
+    ``axis_name`` names the mesh axis over which the eddy viscosity is all-gathered.
     """
     ph = config.physics
     m = config.mass
@@ -96,7 +106,7 @@ def rates(config: Config, params: Params, state: State, walls, table: Table) -> 
     gathered = packed[table.index]
     x_b, v_b = gathered[..., :d], gathered[..., d : 2 * d]
     rho_b, pr_b = gathered[..., 2 * d], gathered[..., 2 * d + 1]
-    x_a, v_a, rho_a = state.position, state.velocity, state.density
+    x_a, v_a, rho_a = rows if rows is not None else state
     pairs = pair_geometry(config, x_a, x_b, table)
     v_ab = v_a[:, None, :] - v_b
     vr = jnp.sum(v_ab * pairs.r_ab, axis=-1)
@@ -122,7 +132,10 @@ def rates(config: Config, params: Params, state: State, walls, table: Table) -> 
         nu_ab = params.nu
         if ph.les:
             nu_t = eddy_viscosity(config, params, velocity_gradient(config, v_a, v_b, rho_b, pairs))
-            nu_t_b = boundary.extend_scalar(config, nu_t)[table.index]
+            nu_t_all = (
+                nu_t if axis_name is None else jax.lax.all_gather(nu_t, axis_name, tiled=True)
+            )
+            nu_t_b = boundary.extend_scalar(config, nu_t_all)[table.index]
             # Wall partners carry no eddy viscosity of their own: use the fluid's.
             nu_t_b = jnp.where(pairs.wall, nu_t[:, None], nu_t_b)
             nu_ab = nu_ab + 0.5 * (nu_t[:, None] + nu_t_b)

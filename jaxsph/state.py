@@ -127,6 +127,7 @@ class Config:
     is a tuple of (axis, plane position) reflections applied in turn (one reflection
     for a plane, two for the corner image of two planes).
     grid, cell_cap, k_cap, skin, rebuild_every: the neighbour list (see neighbors.py).
+    shards: number of devices the fluid rows are split over (1: no sharding).
     """
 
     dim: int
@@ -148,6 +149,7 @@ class Config:
     g: float = 9.81
     wall_beta: float = 2.0
     images: tuple[tuple[tuple[int, float], ...], ...] = ()
+    shards: int = 1
 
     @property
     def n_ghost(self) -> int:

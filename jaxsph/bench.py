@@ -1,0 +1,258 @@
+"""``jaxsph bench``: speed against error, measured the same way every time.
+
+Each row of the matrix runs in its own Python process (so its peak memory and its
+compile time are its own): the 2D dam break at several resolutions and the 3D slab,
+for each model and precision, to ``T_END``. A row reports wall time, particle-steps
+and neighbour interactions per second, peak resident memory, the front error against
+Koshizuka & Oka (raw and after the best constant time shift), for small 2D rows the
+cost of one calibration gradient over one forward run, and its fraction of a gather
+microbenchmark (a jitted gather-spline-sum over the same N and K) timed in the same
+process: the practical limit on this machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+T_END = 0.3
+FULL = {
+    "2d_nx": (10, 20, 40, 80),
+    "3d": True,
+    "models": ("sph", "xsph", "les"),
+    "precisions": ("float32", "float64"),
+}
+QUICK = {"2d_nx": (10, 20), "3d": False, "models": ("sph", "xsph", "les"),
+         "precisions": ("float32",)}  # fmt: skip
+GRAD_MAX_NX = 20
+
+
+def machine() -> dict:
+    import jax
+
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "python": platform.python_version(),
+    }
+
+
+def gather_limit(n: int, k: int, dim: int, dtype, repeats: int = 20) -> float:
+    """Interactions per second of a bare jitted gather + cubic spline + sum, (n, k)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxsph.kernel import cubic_spline
+
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.uniform(0, 1, (n, dim)), dtype)
+    idx = jnp.asarray(rng.integers(0, n, (n, k)), jnp.int32)
+    # Sort each row: neighbours of a cell-sorted particle are close in memory.
+    idx = jnp.sort(idx, axis=1)
+
+    @jax.jit
+    def f(x):
+        d = x[:, None, :] - x[idx]
+        r = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
+        return jnp.sum(cubic_spline(r / 0.05, 0.05, dim), axis=1)
+
+    f(x).block_until_ready()
+    t = time.perf_counter()
+    for _ in range(repeats):
+        y = f(x)
+    y.block_until_ready()
+    return n * k * repeats / (time.perf_counter() - t)
+
+
+def run_row(spec: dict) -> dict:
+    """One row, in this process: returns the measured figures."""
+    import resource
+
+    import jax
+
+    if spec["precision"] == "float64":
+        jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from calibrate import data as expdata
+    from jaxsph import boundary
+    from jaxsph.driver import simulate
+    from jaxsph.integrate import neighbor_table
+    from jaxsph.scenes import dam_break
+
+    sc = dam_break(dim=spec["dim"], nx=spec["nx"], model=spec["model"],
+                   precision=spec["precision"])  # fmt: skip
+    c = sc.config
+    res = simulate(sc, t_end=spec["t_end"], save_every=0.05)
+    tab = neighbor_table(res.scene.config, res.state, sc.walls)
+    points = np.asarray(boundary.extend(c, res.state, sc.walls)[0])
+    x = np.asarray(res.state.position)
+    r2 = np.sum((x[:, None, :] - points[np.asarray(tab.index)]) ** 2, -1)
+    within = float(np.mean(np.sum(np.asarray(tab.mask) & (r2 < (2 * c.h) ** 2), axis=1)))
+    d = expdata.load("koshizuka-oka-1996")
+    rms = expdata.front_rms(res.front_t, res.front_x, d)
+    shift, rms_s = expdata.best_shift_rms(res.front_t, res.front_x, d)
+    steps = res.n_steps
+    row = dict(spec)
+    row.update(
+        n_fluid=c.n_fluid, n_wall=c.n_wall, n_ghost=c.n_ghost, steps=steps, dt=c.dt,
+        k_cap=res.scene.config.k_cap, neighbours_within_2h=within,
+        rebuild_every=res.scene.config.rebuild_every,
+        compile_s=res.compile_s, run_s=res.run_s,
+        particle_steps_per_s=c.n_fluid * steps / res.run_s,
+        # Two rate evaluations per step, each over every real pair within 2h.
+        interactions_per_s=2 * c.n_fluid * within * steps / res.run_s,
+        slots_per_s=2 * c.n_fluid * res.scene.config.k_cap * steps / res.run_s,
+        front_rms_dz=rms, front_rms_dz_shifted=rms_s, best_shift_s=shift,
+    )  # fmt: skip
+    limit = gather_limit(c.n_fluid, res.scene.config.k_cap, c.dim, sc.dtype)
+    row["gather_limit_per_s"] = limit
+    row["fraction_of_gather_limit"] = row["slots_per_s"] / limit
+    row["grad_over_forward"] = None
+    if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX:
+        row["grad_over_forward"] = grad_ratio(sc)
+    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return row
+
+
+def grad_ratio(scene) -> float:
+    """Time of one calibration-loss gradient over one forward loss, both compiled."""
+    import jax
+    import jax.numpy as jnp
+
+    from calibrate import data as expdata
+    from calibrate.loss import Problem, make_loss
+
+    pb = Problem(scene=scene, data=expdata.load("koshizuka-oka-1996"))
+    theta = {"cs": jnp.asarray(0.13, scene.dtype), "eps": jnp.asarray(0.5, scene.dtype)}
+    f = jax.jit(make_loss(pb))
+    g = jax.jit(jax.grad(lambda th: make_loss(pb)(th)[0]))
+    jax.block_until_ready(f(theta))
+    jax.block_until_ready(g(theta))
+    t = time.perf_counter()
+    jax.block_until_ready(f(theta))
+    tf = time.perf_counter() - t
+    t = time.perf_counter()
+    jax.block_until_ready(g(theta))
+    return (time.perf_counter() - t) / tf
+
+
+def matrix(quick: bool) -> list[dict]:
+    m = QUICK if quick else FULL
+    specs = []
+    for prec in m["precisions"]:
+        for model in m["models"]:
+            for nx in m["2d_nx"]:
+                specs.append(dict(dim=2, nx=nx, model=model, precision=prec, t_end=T_END))
+            if m["3d"]:
+                specs.append(dict(dim=3, nx=20, model=model, precision=prec, t_end=T_END))
+    return specs
+
+
+COLUMNS = [
+    ("dim", "{}"), ("nx", "{}"), ("model", "{}"), ("precision", "{}"), ("n_fluid", "{}"),
+    ("steps", "{}"), ("compile_s", "{:.1f}"), ("run_s", "{:.1f}"),
+    ("particle_steps_per_s", "{:.3g}"), ("interactions_per_s", "{:.3g}"),
+    ("fraction_of_gather_limit", "{:.2f}"), ("peak_rss_mb", "{:.0f}"),
+    ("front_rms_dz", "{:.3f}"), ("front_rms_dz_shifted", "{:.3f}"), ("grad_over_forward", "{:.2f}"),
+]  # fmt: skip
+
+
+def markdown(rows: list[dict], mach: dict, command: str) -> str:
+    head = "| " + " | ".join(c for c, _ in COLUMNS) + " |"
+    sep = "|" + "---|" * len(COLUMNS)
+    lines = [
+        f"Machine: {mach['cpu']}, {mach['cores']} cores, jax {mach['jax']} ({mach['backend']}).",
+        f"Command: `{command}`. Front error: RMS of Z - Z_exp against Koshizuka & Oka "
+        f"(L = 0.146 m), raw and after the best constant time shift.",
+        "",
+        head,
+        sep,
+    ]
+    for r in rows:
+        cells = []
+        for c, fmt in COLUMNS:
+            v = r.get(c)
+            cells.append("-" if v is None else fmt.format(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    marks = {"sph": "o", "xsph": "s", "les": "^"}
+    for r in rows:
+        color = "C0" if r["precision"] == "float32" else "C1"
+        ax.scatter(r["run_s"], r["front_rms_dz"], marker=marks[r["model"]], color=color)
+        ax.annotate(f"{r['dim']}D nx{r['nx']}", (r["run_s"], r["front_rms_dz"]), fontsize=7)
+    for m, k in marks.items():
+        ax.scatter([], [], marker=k, color="gray", label=m)
+    ax.scatter([], [], color="C0", label="float32")
+    ax.scatter([], [], color="C1", label="float64")
+    ax.set_xscale("log")
+    ax.set_xlabel(f"wall time to t = {T_END} s (s)")
+    ax.set_ylabel("front RMS error in Z = x/L")
+    ax.set_title("speed against error (Koshizuka & Oka front)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(a) -> int:
+    """Run the matrix, one subprocess per row, writing the outputs after every row."""
+    if a.row:
+        print(json.dumps(run_row(json.loads(a.row))))
+        return 0
+    mach = machine()
+    specs = matrix(a.quick)
+    command = "jaxsph bench" + (" --quick" if a.quick else "")
+    rows: list[dict] = []
+    for i, spec in enumerate(specs):
+        label = f"{spec['dim']}D nx {spec['nx']} {spec['model']} {spec['precision']}"
+        print(f"[{i + 1}/{len(specs)}] {label}", flush=True)
+        proc = subprocess.run(
+            [sys.executable, "-m", "jaxsph.cli", "bench", "--row", json.dumps(spec)],
+            capture_output=True, text=True,
+        )  # fmt: skip
+        if proc.returncode != 0:
+            err = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+            print(f"    failed: {err}", flush=True)
+            rows.append({**spec, "error": err})
+            continue
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        print(f"    {row['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, "
+              f"front RMS {row['front_rms_dz']:.3f} ({row['front_rms_dz_shifted']:.3f} shifted)",
+              flush=True)  # fmt: skip
+        good = [r for r in rows if "error" not in r]
+        if a.json:
+            with open(a.json, "w") as fh:
+                json.dump({"machine": mach, "command": command, "rows": rows}, fh, indent=2)
+        if a.markdown:
+            with open(a.markdown, "w") as fh:
+                fh.write(markdown(good, mach, command))
+        if a.plot and good:
+            plot(good, a.plot)
+    return 0

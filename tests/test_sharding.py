@@ -1,0 +1,39 @@
+"""The sharded rollout (shard_map over particle rows) equals the single-device one."""
+
+import os
+import subprocess
+import sys
+
+SCRIPT = r"""
+import os
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+from jaxsph.integrate import rollout
+from jaxsph.scenes import dam_break
+from jaxsph.scenes.base import shard
+from calibrate.front import make_observer
+sc = dam_break(nx=6, precision="float64", dt=2e-4)
+f = jax.jit(rollout, static_argnames=("config", "n_blocks", "observe", "remat"))
+obs = make_observer(0.5)
+a, fa, _ = f(sc.config, sc.params, sc.state, sc.walls, n_blocks=20, observe=obs)
+s2 = shard(sc, 2)
+b, fb, flags = f(s2.config, s2.params, s2.state, s2.walls, n_blocks=20, observe=obs)
+assert int(flags) == 0
+assert np.abs(np.asarray(a.position) - np.asarray(b.position)).max() < 1e-12
+assert np.abs(np.asarray(fa) - np.asarray(fb)).max() < 1e-12
+g = jax.grad(lambda cs, s: f(s.config, s.params._replace(cs=cs), s.state, s.walls,
+             n_blocks=10, observe=obs)[1][-1], argnums=0)
+assert abs(float(g(sc.params.cs, sc)) - float(g(s2.params.cs, s2))) < 1e-10
+print("ok")
+"""
+
+
+def test_sharded_rollout_and_gradient_equal_single_device():
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+                         env=env, timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().endswith("ok")
