@@ -132,15 +132,25 @@ def cmd_gradcheck(a) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from calibrate.loss import make_loss
+    from calibrate.loss import make_loss, run_adapting
 
     pb = problem_from_args(a, t_end=a.t_end)
     dtype = pb.scene.dtype
     theta = {"cs": jnp.asarray(a.cs, dtype), "eps": jnp.asarray(a.eps, dtype)}
-    loss = make_loss(pb)
-    vg = jax.jit(jax.value_and_grad(loss, has_aux=True))
-    (val, _), g = vg(theta)
-    f = jax.jit(loss)
+
+    def value_grad(p):
+        (val, flags), g = jax.jit(jax.value_and_grad(make_loss(p), has_aux=True))(theta)
+        return (val, g), flags
+
+    (val, g), pb = run_adapting(value_grad, pb)
+    loss = jax.jit(make_loss(pb))
+
+    def f(th):
+        v, flags = loss(th)
+        if int(flags):
+            raise RuntimeError(f"neighbour-list overflow {int(flags)} in a finite difference")
+        return v, flags
+
     steps = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
     out = {
         "params": {},
@@ -175,11 +185,10 @@ def cmd_gradcheck(a) -> int:
 
 
 def cmd_fit(a) -> int:
-    import numpy as np
 
     from calibrate import data as expdata
     from calibrate.fit import fit
-    from calibrate.loss import BOUNDS, front_history
+    from calibrate.loss import BOUNDS, checked_front_history
 
     names = [s.strip() for s in a.params.split(",") if s.strip()]
     for k in names:
@@ -221,8 +230,8 @@ def cmd_fit(a) -> int:
 
     def rms(th):
         p = sc0.params.replace(cs=th["cs"], eps=th["eps"])
-        t, x, _ = front_history(pb, p)
-        return expdata.front_rms(np.asarray(t), np.asarray(x), pb.window, shift=th["t0"]), (t, x)
+        t, x, _ = checked_front_history(pb, p)
+        return expdata.front_rms(t, x, pb.window, shift=th["t0"]), (t, x)
 
     rms0, h0 = rms(theta)
     rms1, h1 = rms(theta_fit)
@@ -260,10 +269,10 @@ def synthetic_problem(pb, cs_true: float):
     """Replace the data by the model's own front with C_S = cs_true (t0 = 0)."""
     import numpy as np
 
-    from calibrate.loss import front_history
+    from calibrate.loss import checked_front_history
 
     p = pb.scene.params.replace(cs=cs_true)
-    t, x, _ = front_history(pb, p)
+    t, x, pb = checked_front_history(pb, p)
     d = pb.window
     z = np.interp(d.t, np.asarray(t), np.asarray(x)) / d.L
     data = dataclasses_replace(d, Z=z, name=f"synthetic(cs={cs_true})")

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from calibrate.loss import BOUNDS, Problem, check_flags, value_and_grad
+from calibrate.loss import BOUNDS, Problem, adapt_scene, value_and_grad
 
 #: Typical size of each parameter: the optimiser works in units of these.
 SCALES = {"cs": 0.05, "eps": 0.1, "t0": 0.02}
@@ -54,7 +54,10 @@ def fit(
     for it in range(iterations + 1):
         theta = {k: u[k] * scale[k] for k in names}
         (loss, flags), g = vg(theta)
-        check_flags(flags)
+        while (new := adapt_scene(problem.scene, flags)) is not None:
+            problem = dataclasses.replace(problem, scene=new)
+            vg = value_and_grad(problem)
+            (loss, flags), g = vg(theta)
         loss = float(loss)
         if not np.isfinite(loss):
             raise FloatingPointError(f"loss is not finite at iteration {it}: theta {theta}")
@@ -89,17 +92,20 @@ def profile(problem: Problem, name: str, values, fixed: dict[str, float] | None 
 
     Returns (losses, gradients) as numpy arrays.
     """
-    from calibrate.loss import make_loss
+    from calibrate.loss import make_loss, run_adapting
 
     fixed = dict(fixed or {})
     dtype = problem.scene.dtype
-    loss = make_loss(problem)
 
-    def one(v):
-        theta = {**{k: jnp.asarray(x, dtype) for k, x in fixed.items()}, name: v}
-        (val, flags), g = jax.value_and_grad(loss, has_aux=True)(theta)
-        return val, g[name], flags
+    def run(pb):
+        loss = make_loss(pb)
 
-    vals, grads, flags = jax.jit(jax.vmap(one))(jnp.asarray(values, dtype))
-    check_flags(flags)
+        def one(v):
+            theta = {**{k: jnp.asarray(x, dtype) for k, x in fixed.items()}, name: v}
+            (val, flags), g = jax.value_and_grad(loss, has_aux=True)(theta)
+            return (val, g[name]), flags
+
+        return jax.jit(jax.vmap(one))(jnp.asarray(values, dtype))
+
+    (vals, grads), _ = run_adapting(run, problem)
     return np.asarray(vals), np.asarray(grads)

@@ -97,11 +97,42 @@ def value_and_grad(problem: Problem):
     return jax.jit(jax.value_and_grad(make_loss(problem), has_aux=True))
 
 
-def check_flags(flags) -> None:
-    """The calibration rollouts are fixed-shape: any overflow is an error here."""
-    f = int(np.max(np.asarray(flags)))
-    if f:
-        raise RuntimeError(
-            f"neighbour-list overflow (flags {f}) during a calibration rollout; "
-            "raise the scene's capacities or lower the rebuild interval"
-        )
+def adapt_scene(scene: Scene, flags, log=None) -> Scene | None:
+    """None if ``flags`` (any shape) show no overflow; else the scene to re-run with
+    (capacity grown or rebuild interval halved, as jaxsph.driver.adapt decides)."""
+    from jaxsph.driver import adapt
+
+    f = int(np.bitwise_or.reduce(np.asarray(flags).ravel().astype(np.int64)))
+    if not f:
+        return None
+    config, what = adapt(scene.config, f)
+    if log:
+        log(f"re-running: {what}")
+    return dataclasses.replace(scene, config=config)
+
+
+def run_adapting(fn, problem_or_scene, *args, log=None):
+    """Call fn(p, *args) -> (result, flags), re-running with an adapted scene while the
+    neighbour list overflows. p is a Problem or a Scene. Returns (result, p)."""
+    p = problem_or_scene
+    while True:
+        out, flags = fn(p, *args)
+        scene = p.scene if isinstance(p, Problem) else p
+        new = adapt_scene(scene, flags, log)
+        if new is None:
+            return out, p
+        p = dataclasses.replace(p, scene=new) if isinstance(p, Problem) else new
+
+
+def checked_front_history(problem: Problem, params):
+    """front_history, re-run with an adapted scene while the neighbour list overflows.
+
+    Returns (t, x, problem actually used) as numpy arrays and a Problem.
+    """
+
+    def run(pb):
+        t, x, flags = front_history(pb, params)
+        return (np.asarray(t), np.asarray(x)), flags
+
+    (t, x), pb = run_adapting(run, problem)
+    return t, x, pb

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from calibrate.front import soft_front
+from calibrate.loss import run_adapting
 from jaxsph.integrate import rollout
 from jaxsph.scenes.base import Scene
 from jaxsph.state import Config, State
@@ -68,11 +69,6 @@ def trajectories(scene: Scene, t_end: float, **params):
     return t, jnp.concatenate([x0[None], xs]), jnp.concatenate([h0[None], hs]), flags
 
 
-def _check(flags):
-    if int(np.max(np.asarray(flags))):
-        raise RuntimeError(f"neighbour-list overflow (flags {int(np.max(flags))}) in a sweep")
-
-
 def sweep(scene: Scene, name: str, values, t_end: float):
     """Front and height histories for each value of one parameter (vmapped).
 
@@ -81,12 +77,14 @@ def sweep(scene: Scene, name: str, values, t_end: float):
     if name not in PARAMS:
         raise ValueError(f"cannot sweep {name!r}; choose from {', '.join(PARAMS)}")
 
-    @jax.jit
-    def run(v):
-        return trajectories(scene, t_end, **{name: v})
+    def run(sc):
+        def one(v):
+            t, x, h, flags = trajectories(sc, t_end, **{name: v})
+            return (t, x, h), flags
 
-    t, x, h, flags = jax.vmap(run)(jnp.asarray(values, scene.dtype))
-    _check(flags)
+        return jax.jit(jax.vmap(one))(jnp.asarray(values, sc.dtype))
+
+    (t, x, h), _ = run_adapting(run, scene)
     return np.asarray(t[0]), np.asarray(x), np.asarray(h)
 
 
@@ -97,10 +95,13 @@ def sensitivity(scene: Scene, name: str, t_end: float):
         raise ValueError(f"cannot differentiate by {name!r}; choose from {', '.join(PARAMS)}")
     p0 = getattr(scene.params, name)
 
-    def f(v):
-        t, x, h, flags = trajectories(scene, t_end, **{name: v})
-        return (x, h), (t, x, h, flags)
+    def run(sc):
+        def f(v):
+            t, x, h, flags = trajectories(sc, t_end, **{name: v})
+            return (x, h), (t, x, h, flags)
 
-    (dx, dh), (t, x, h, flags) = jax.jit(jax.jacfwd(f, has_aux=True))(p0)
-    _check(flags)
-    return np.asarray(t), np.asarray(dx), np.asarray(dh), np.asarray(x), np.asarray(h)
+        (dx, dh), (t, x, h, flags) = jax.jit(jax.jacfwd(f, has_aux=True))(p0)
+        return (t, dx, dh, x, h), flags
+
+    out, _ = run_adapting(run, scene)
+    return tuple(np.asarray(a) for a in out)

@@ -57,18 +57,17 @@ class RunResult:
         return self.scene.config.n_fluid * self.n_steps / max(self.run_s, 1e-12)
 
 
-def _grow(config: Config, flags: int) -> tuple[Config, str]:
+def adapt(config: Config, flags: int) -> tuple[Config, str]:
+    """The config to re-run with after overflow ``flags``, and what changed (one line)."""
     if flags & CELL_OVERFLOW:
         new = config.replace(cell_cap=int(math.ceil(config.cell_cap * 1.5)) + 1)
         return new, f"cell capacity {config.cell_cap} -> {new.cell_cap}"
     if flags & NEIGHBOR_OVERFLOW:
         new = config.replace(k_cap=int(math.ceil(config.k_cap * 1.3)) + 1)
         return new, f"neighbour capacity {config.k_cap} -> {new.k_cap}"
-    if config.rebuild_every == 1:
-        raise SimulationError(
-            "particles move more than half the neighbour skin in one step: dt is too large"
-        )
     new = config.replace(rebuild_every=max(1, config.rebuild_every // 2))
+    if new.rebuild_every == config.rebuild_every:
+        raise SimulationError("skin exceeded with a rebuild every step: dt is too large")
     return new, f"skin exceeded: rebuild every {config.rebuild_every} -> {new.rebuild_every} steps"
 
 
@@ -186,7 +185,7 @@ def simulate(
                 flags = int(flags)
                 if flags == 0:
                     break
-                config, what = _grow(config, flags)
+                config, what = adapt(config, flags)
                 say(f"step {step}: {what}; re-running the chunk")
             n_blocks = chunk_steps // config.rebuild_every
             t_blocks = (step + config.rebuild_every * np.arange(1, n_blocks + 1)) * config.dt
