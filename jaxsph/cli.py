@@ -19,30 +19,29 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def _positive(name):
+def _number(name: str, *, strict: bool):
+    """argparse type: a finite number > 0 (strict) or >= 0, with a one-line error."""
+
     def parse(s):
         try:
             v = float(s)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be a number, not {s!r}") from None
-        if not (v > 0 and math.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"{name} must be positive, not {s}")
+        if not math.isfinite(v) or v < 0 or (strict and v == 0):
+            raise argparse.ArgumentTypeError(
+                f"{name} must be {'positive' if strict else '>= 0'}, not {s}"
+            )
         return v
 
     return parse
+
+
+def _positive(name):
+    return _number(name, strict=True)
 
 
 def _nonneg(name):
-    def parse(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, not {s!r}") from None
-        if not (v >= 0 and math.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0, not {s}")
-        return v
-
-    return parse
+    return _number(name, strict=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -139,31 +138,14 @@ def run(a) -> int:
         raise UsageError(str(e)) from None
     scene = _scene_from_args(a)
     c, m = scene.config, scene.meta
-    attrs = dict(
-        scene=m["scene"],
-        model=m["model"],
-        dim=c.dim,
-        dx=c.dx,
-        h=c.h,
-        dt=c.dt,
-        t_end=a.t_end,
-        g=c.g,
-        H0=m["H0"],
-        L=m["L"],
-        tank_length=m["tank_length"],
-        tank_height=m["tank_height"],
-        tank_width=m["tank_width"],
-        n_fluid=c.n_fluid,
-        n_wall=c.n_wall,
-        c0=c.c0,
-        rho0=c.rho0,
-        precision=a.precision,
-        version=jaxsph.__version__,
-        **{f"param_{k}": v for k, v in scene.params.as_dict().items()},
-    )
+    attrs = {k: m[k] for k in ("scene", "model", "H0", "L", "tank_length", "tank_height",
+                                "tank_width")}  # fmt: skip
+    attrs.update({k: getattr(c, k) for k in ("dim", "dx", "h", "dt", "g", "n_fluid", "n_wall",
+                                              "c0", "rho0")})  # fmt: skip
+    attrs.update(t_end=a.t_end, precision=a.precision, version=jaxsph.__version__)
+    attrs.update({f"param_{k}": v for k, v in scene.params.as_dict().items()})
     kinds = boundary.point_kinds(c)[: c.n_fluid + c.n_wall]
     writer = io.Writer(a.out, attrs=attrs, kinds=kinds, n_fluid=c.n_fluid, dim=c.dim)
-    status = 0
     try:
         res = simulate(
             scene,
@@ -185,7 +167,7 @@ def run(a) -> int:
     finally:
         writer.close()
     print(summary(res, precision=a.precision))
-    return status
+    return 0
 
 
 def summary(res, *, precision: str) -> str:

@@ -156,70 +156,59 @@ def _tank_scene(
     )
 
 
-def dam_break(
-    *,
-    dim: int = 2,
-    model: str = "les",
-    nx: int = 20,
-    column_width: float = KOSHIZUKA_L,
-    dt: float | None = None,
-    precision: str = "float32",
-    layers: int = SLAB_LAYERS,
-    physics_overrides: dict | None = None,
-    params: dict | None = None,
-) -> Scene:
-    """Water column L wide and 2L high at the left end of a tank 4L long, at rest.
+def _tank_factory(name: str, *, counts, depth, length, v_scale, doc: str):
+    """A public scene builder; counts(nx), depth(L), length(L), v_scale(L) set the case."""
 
-    nx particles across the column (dx = L / nx), 2 nx up; in 3D ``layers`` across a
-    slab with perfect-slip front and back planes. Walls 4L high (open top). Densities
-    start hydrostatic so the column does not ring at t = 0.
+    def build(
+        *,
+        dim: int = 2,
+        model: str = "les",
+        nx: int = 20,
+        column_width: float = KOSHIZUKA_L,
+        dt: float | None = None,
+        precision: str = "float32",
+        layers: int = SLAB_LAYERS,
+        physics_overrides: dict | None = None,
+        params: dict | None = None,
+    ) -> Scene:
+        L = float(column_width)
+        return _tank_scene(
+            scene=name, dim=dim, model=model, nx=nx, column_width=column_width, dt=dt,
+            precision=precision, layers=layers, physics_overrides=physics_overrides,
+            params=params, fluid_counts=counts(nx), depth=depth(L), length=length(L),
+            v_scale=v_scale(L),
+        )  # fmt: skip
+
+    build.__name__ = build.__qualname__ = name.replace("-", "_")
+    build.__doc__ = doc + _ARGS
+    return build
+
+
+_ARGS = """
+
+    dim: 2, or 3 for a slab ``layers`` particles thick between perfect-slip planes.
+    model: 'sph', 'xsph' or 'les' (state.preset); physics_overrides switch single terms.
+    nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
+    the stability limit). precision: 'float32' or 'float64'. params: Params overrides.
     """
-    L = float(column_width)
-    return _tank_scene(
-        scene="dam-break",
-        dim=dim,
-        model=model,
-        nx=nx,
-        column_width=column_width,
-        dt=dt,
-        precision=precision,
-        layers=layers,
-        physics_overrides=physics_overrides,
-        params=params,
-        fluid_counts=(nx, 2 * nx),
-        depth=2.0 * L,
-        length=4.0 * L,
-        v_scale=1.5 * math.sqrt(2.0 * 9.81 * 2.0 * L),
-    )
 
+dam_break = _tank_factory(
+    "dam-break",
+    counts=lambda nx: (nx, 2 * nx),
+    depth=lambda L: 2.0 * L,
+    length=lambda L: 4.0 * L,
+    v_scale=lambda L: 1.5 * math.sqrt(2.0 * 9.81 * 2.0 * L),
+    doc="""Water column L wide and 2L high at the left end of a tank 4L long, at rest.
 
-def hydrostatic(
-    *,
-    dim: int = 2,
-    model: str = "les",
-    nx: int = 20,
-    column_width: float = KOSHIZUKA_L,
-    dt: float | None = None,
-    precision: str = "float32",
-    layers: int = SLAB_LAYERS,
-    physics_overrides: dict | None = None,
-    params: dict | None = None,
-) -> Scene:
-    """Still water: a tank 2L long filled to depth H0 = L (2 nx by nx particles)."""
-    L = float(column_width)
-    return _tank_scene(
-        scene="hydrostatic",
-        dim=dim,
-        model=model,
-        nx=nx,
-        column_width=column_width,
-        dt=dt,
-        precision=precision,
-        layers=layers,
-        physics_overrides=physics_overrides,
-        params=params,
-        fluid_counts=(2 * nx, nx),
-        depth=L,
-        length=2.0 * L,
-        v_scale=0.2 * math.sqrt(9.81 * L),
-    )
+    2 nx particles up; walls 4L high (open top). Densities start hydrostatic so the
+    column does not ring at t = 0.""",
+)
+
+hydrostatic = _tank_factory(
+    "hydrostatic",
+    counts=lambda nx: (2 * nx, nx),
+    depth=lambda L: L,
+    length=lambda L: 2.0 * L,
+    v_scale=lambda L: 0.2 * math.sqrt(9.81 * L),
+    doc="""Still water: a tank 2L long filled to depth H0 = L (2 nx by nx particles).""",
+)
