@@ -76,14 +76,14 @@ def loss_from_history(problem: Problem, t, x, t0):
 
 
 def make_loss(problem: Problem):
-    """loss(theta) -> (loss, flags), theta a dict with any of cs, eps, t0 (scalars).
-
-    Parameters not in theta keep the scene's values; t0 defaults to 0.
+    """loss(theta) -> (loss, flags), theta a dict of scalars: t0 and any Params fields
+    (cs, eps, alpha, nu, ...). Parameters not in theta keep the scene's values; t0
+    defaults to 0.
     """
 
     def loss(theta):
         params = problem.scene.params
-        upd = {k: v for k, v in theta.items() if k in ("cs", "eps")}
+        upd = {k: v for k, v in theta.items() if k != "t0"}
         params = params._replace(**upd)
         t, x, flags = front_history(problem, params)
         t0 = theta.get("t0", jnp.zeros((), x.dtype))

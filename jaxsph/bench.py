@@ -28,7 +28,10 @@ FULL = {
 }
 QUICK = {"2d_nx": (10, 20), "3d": False, "models": ("sph", "xsph", "les"),
          "precisions": ("float32",)}  # fmt: skip
-GRAD_MAX_NX = 20
+GRAD_MAX_NX = {"quick": 10, "full": 20}
+#: The parameters each model's gradient is taken with respect to (terms that are off
+#: are not compiled, so their parameters have no gradient).
+GRAD_PARAMS = {"sph": ("alpha",), "xsph": ("eps", "nu"), "les": ("cs", "eps")}
 
 
 def machine() -> dict:
@@ -126,22 +129,22 @@ def run_row(spec: dict) -> dict:
     row["gather_limit_per_s"] = limit
     row["fraction_of_gather_limit"] = row["slots_per_s"] / limit
     row["grad_over_forward"] = None
-    if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX:
-        row["grad_over_forward"] = grad_ratio(sc)
+    if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX[spec.get("matrix", "full")]:
+        row["grad_over_forward"] = grad_ratio(sc, GRAD_PARAMS[spec["model"]])
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return row
 
 
-def grad_ratio(scene) -> float:
-    """Time of one calibration-loss gradient over one forward loss, both compiled."""
+def grad_ratio(scene, names) -> float:
+    """Time of one calibration-loss gradient (with respect to ``names``) over one
+    forward loss, both compiled."""
     import jax
-    import jax.numpy as jnp
 
     from calibrate import data as expdata
     from calibrate.loss import Problem, make_loss
 
     pb = Problem(scene=scene, data=expdata.load("koshizuka-oka-1996"))
-    theta = {"cs": jnp.asarray(0.13, scene.dtype), "eps": jnp.asarray(0.5, scene.dtype)}
+    theta = {k: getattr(scene.params, k) for k in names}
     f = jax.jit(make_loss(pb))
     g = jax.jit(jax.grad(lambda th: make_loss(pb)(th)[0]))
     jax.block_until_ready(f(theta))
@@ -160,9 +163,11 @@ def matrix(quick: bool) -> list[dict]:
     for prec in m["precisions"]:
         for model in m["models"]:
             for nx in m["2d_nx"]:
-                specs.append(dict(dim=2, nx=nx, model=model, precision=prec, t_end=T_END))
+                specs.append(dict(dim=2, nx=nx, model=model, precision=prec, t_end=T_END,
+                                  matrix="quick" if quick else "full"))  # fmt: skip
             if m["3d"]:
-                specs.append(dict(dim=3, nx=20, model=model, precision=prec, t_end=T_END))
+                specs.append(dict(dim=3, nx=20, model=model, precision=prec, t_end=T_END,
+                                  matrix="full"))  # fmt: skip
     return specs
 
 
