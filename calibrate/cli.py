@@ -6,6 +6,7 @@ gate delay t0) to the Koshizuka & Oka front at coarse resolution.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -103,8 +104,6 @@ def problem_from_args(a, t_end: float | None = None):
         keep = d.t <= t_end
         if keep.sum() < 2:
             raise UsageError(f"--t-end {t_end} leaves fewer than two data points")
-        import dataclasses
-
         d = dataclasses.replace(d, T=d.T[keep], Z=d.Z[keep])
     scene = dam_break(
         dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt, precision=a.precision
@@ -219,7 +218,7 @@ def cmd_fit(a) -> int:
         flush=True,
     )
     res = fit(
-        dataclasses_replace(pb, scene=sc0),
+        dataclasses.replace(pb, scene=sc0),
         theta0,
         iterations=a.iterations,
         learning_rate=a.learning_rate,
@@ -259,12 +258,6 @@ def cmd_fit(a) -> int:
     return 0
 
 
-def dataclasses_replace(obj, **kw):
-    import dataclasses
-
-    return dataclasses.replace(obj, **kw)
-
-
 def synthetic_problem(pb, cs_true: float):
     """Replace the data by the model's own front with C_S = cs_true (t0 = 0)."""
     import numpy as np
@@ -275,8 +268,8 @@ def synthetic_problem(pb, cs_true: float):
     t, x, pb = checked_front_history(pb, p)
     d = pb.window
     z = np.interp(d.t, np.asarray(t), np.asarray(x)) / d.L
-    data = dataclasses_replace(d, Z=z, name=f"synthetic(cs={cs_true})")
-    return dataclasses_replace(pb, data=data, t_min=0.0)
+    data = dataclasses.replace(d, Z=z, name=f"synthetic(cs={cs_true})")
+    return dataclasses.replace(pb, data=data, t_min=0.0)
 
 
 def plot_fit(path, pb, h0, h1, theta0, theta1, history):

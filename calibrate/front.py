@@ -4,12 +4,10 @@ The raw front (largest fluid x) sends its whole gradient to one particle and cha
 owner discontinuously. ``soft_front`` replaces the maximum with a log-sum-exp at a
 temperature ``tau`` (m):
 
-    x_f = tau log sum_a exp(x_a / tau) - tau log n_lead,
+    x_f = tau log sum_a exp(x_a / tau),
 
-which is smooth, lies within tau log N of the maximum and tends to it as tau -> 0.
-The constant ``tau log n_lead`` (n_lead = 1 by default) is kept at zero here: the
-offset it would remove is below tau log N and is absorbed by the fit as a bias common
-to all times. Gradients spread over the few leading particles.
+which is smooth, lies between the maximum and the maximum + tau log N, and tends to
+it as tau -> 0. Gradients spread over the few leading particles.
 """
 
 from __future__ import annotations

@@ -100,10 +100,10 @@ def wall_coefficient(config: Config, wall_k, r2, q, is_wall):
     return jnp.where(is_wall, wendland_wall(q) / r2, 0.0) * (wall_k / config.wall_beta)
 
 
-def wall_line(a, b, spacing: float, *, include_end: bool = True) -> np.ndarray:
+def wall_line(a, b, spacing: float) -> np.ndarray:
     """Points from a to b (inclusive) at about ``spacing``; a, b are coordinate tuples."""
     a = np.asarray(a, float)
     b = np.asarray(b, float)
     n = max(int(round(np.linalg.norm(b - a) / spacing)), 1)
-    t = np.linspace(0.0, 1.0, n + 1) if include_end else np.linspace(0.0, 1.0, n + 1)[:-1]
+    t = np.linspace(0.0, 1.0, n + 1)
     return a[None, :] + t[:, None] * (b - a)[None, :]

@@ -145,7 +145,7 @@ def run(a) -> int:
     attrs.update(t_end=a.t_end, precision=a.precision, version=jaxsph.__version__)
     attrs.update({f"param_{k}": v for k, v in scene.params.as_dict().items()})
     kinds = boundary.point_kinds(c)[: c.n_fluid + c.n_wall]
-    writer = io.Writer(a.out, attrs=attrs, kinds=kinds, n_fluid=c.n_fluid, dim=c.dim)
+    writer = io.Writer(a.out, attrs=attrs, kinds=kinds, dim=c.dim)
     try:
         res = simulate(
             scene,

@@ -83,12 +83,9 @@ def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=N
 def block(config: Config, params: Params, state: State, walls, remat: bool = True):
     """Rebuild the table, then take ``rebuild_every`` steps. Returns (state, flags)."""
     full = _full(config, jax.lax.stop_gradient(state))
-    if _sharded(config):
-        n_local = state.position.shape[0]
-        start = jax.lax.axis_index(AXIS) * n_local
-        table = neighbor_table(config, full, walls, query_start=start, n_query=n_local)
-    else:
-        table = neighbor_table(config, full, walls)
+    n_rows = state.position.shape[0]
+    start = jax.lax.axis_index(AXIS) * n_rows if _sharded(config) else 0
+    table = neighbor_table(config, full, walls, query_start=start, n_query=n_rows)
     x0 = jax.lax.stop_gradient(state.position)
 
     def body(carry, _):

@@ -57,9 +57,8 @@ def check_writable(path: str) -> None:
 class Writer:
     """Appends fronts and frames to an HDF5 file, flushing after each append."""
 
-    def __init__(self, path: str, *, attrs: dict, kinds: np.ndarray, n_fluid: int, dim: int):
+    def __init__(self, path: str, *, attrs: dict, kinds: np.ndarray, dim: int):
         self.path = path
-        self.n_fluid = n_fluid
         self.dim = dim
         self.f = h5py.File(path, "w")
         for k, v in attrs.items():
