@@ -105,7 +105,7 @@ def run_row(spec: dict) -> dict:
     c = sc.config
     res = simulate(sc, t_end=spec["t_end"], save_every=0.05)
     tab = neighbor_table(res.scene.config, res.state, sc.walls)
-    points = np.asarray(boundary.extend(c, res.state, sc.walls)[0])
+    points = np.asarray(boundary.extend(res.scene.config, res.state, sc.walls, tab.ghosts)[0])
     x = np.asarray(res.state.position)
     r2 = np.sum((x[:, None, :] - points[np.asarray(tab.index)]) ** 2, -1)
     within = float(np.mean(np.sum(np.asarray(tab.mask) & (r2 < (2 * c.h) ** 2), axis=1)))

@@ -1,13 +1,24 @@
-"""Boundary models: fixed wall particles (Monaghan & Kajtar 2009) and perfect-slip
-mirror planes (the front and back walls of the paper's 3D slab).
+"""Boundary models: fixed wall particles (Monaghan & Kajtar 2009) and mirror planes.
 
 The point array that the neighbour list sees is laid out as
 
-    [fluid (Nf) | wall (Nw) | ghosts of image 0 (Nf) | ghosts of image 1 (Nf) | ...]
+    [fluid (Nf) | wall (Nw) | ghosts of image 0 (G0) | ghosts of image 1 (G1) | ...]
 
-A ghost is the mirror image of a fluid particle across a slip plane (or across two, at
-a corner), with the normal velocity components reversed and the same density; it takes
-part in every fluid sum, so the plane is impermeable and exerts no tangential stress.
+A ghost is the mirror image of a fluid particle across a plane (or across two or
+three, at a corner), with the normal velocity components reversed. It takes part in
+the pressure, continuity, XSPH and viscous sums as a fluid particle would, so it
+supplies the fluid that is missing beyond the plane: a tank face then carries the
+water's weight by its pressure, at every depth, instead of by a repulsion tuned to
+one depth. Across a face normal to gravity the ghost's pressure is the parent's plus
+the hydrostatic increment rho0 g (y_parent - y_ghost) (as Adami, Hu & Adams 2012 do
+for their wall particles), so the pressure gradient stays continuous through the
+bed; the ghost's density follows from the Tait EOS.
+
+Only fluid particles within the list cutoff of the planes of an image have ghosts
+that can matter. At every table build, ``ghost_parents`` puts those first into the
+image's fixed number of slots (``config.ghost_caps``); the slots left over hold far
+particles whose ghosts are kept out of the cell list, and a full image raises
+neighbors.GHOST_OVERFLOW so the host can grow it.
 """
 
 from __future__ import annotations
@@ -16,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.kernel import wendland_wall
+from jaxsph.neighbors import GHOST_OVERFLOW
 from jaxsph.state import Config, State
 
 FLUID, WALL, GHOST = 0, 1, 2
@@ -32,62 +44,98 @@ def point_kinds(config: Config) -> np.ndarray:
     )
 
 
+def near_image(config: Config, position, image, reach: float):
+    """(N,) bool: within ``reach`` of every plane of ``image`` (on the fluid side or beyond)."""
+    near = jnp.ones(position.shape[0], bool)
+    for axis, plane, side in image:
+        near &= side * (position[:, axis] - plane) < reach
+    return near
+
+
+def ghost_parents(config: Config, position):
+    """(parents (G,) int32, valid (G,) bool, flags): the fluid particle behind each ghost
+    slot, image by image; valid marks parents within the list cutoff of the image's
+    planes. flags has GHOST_OVERFLOW if an image has more such parents than slots."""
+    parents, valid, flags = [], [], jnp.zeros((), jnp.int32)
+    n = position.shape[0]
+    for image, cap in zip(config.images, config.ghost_caps, strict=True):
+        near = near_image(config, position, image, config.r_list)
+        if cap >= n:
+            order = jnp.arange(n, dtype=jnp.int32)
+        else:  # near particles first (stable), then far ones as padding
+            order = jnp.argsort(~near, stable=True)[:cap].astype(jnp.int32)
+            flags |= jnp.where(jnp.sum(near) > cap, GHOST_OVERFLOW, 0)
+        parents.append(order)
+        valid.append(near[order])
+    if not parents:
+        return jnp.zeros(0, jnp.int32), jnp.zeros(0, bool), flags
+    return jnp.concatenate(parents), jnp.concatenate(valid), flags
+
+
 def mirror(position, velocity, image):
-    """Apply an image's reflections: x_i -> 2 plane - x_i and v_i -> -v_i per (axis, plane)."""
-    for axis, plane in image:
+    """Apply an image's reflections: x_i -> 2 plane - x_i and v_i -> -v_i per plane."""
+    for axis, plane, _ in image:
         position = position.at[:, axis].set(2.0 * plane - position[:, axis])
         velocity = velocity.at[:, axis].set(-velocity[:, axis])
     return position, velocity
 
 
-def extend(config: Config, state: State, walls):
+def _ghost_density(config: Config, rho, y_parent, y_ghost):
+    """Density whose Tait pressure is the parent's plus rho0 g (y_parent - y_ghost)."""
+    ratio = (rho / config.rho0) ** config.gamma + config.rho0 * config.g * (
+        y_parent - y_ghost
+    ) / config.B
+    return config.rho0 * jnp.maximum(ratio, 1e-6) ** (1.0 / config.gamma)
+
+
+def _slices(config: Config):
+    """(start, stop) of each image's slots in the ghost part of the point array."""
+    edges = np.cumsum((0,) + tuple(config.ghost_caps))
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def extend(config: Config, state: State, walls, ghosts):
     """Positions (P, d), velocities (P, d) and densities (P,) of all points.
 
     walls: (Nw, d) wall-particle positions; wall velocity is zero and wall density rho0.
+    ghosts: (G,) parent index of each ghost slot (Table.ghosts).
     """
     pos = [state.position, walls]
     vel = [state.velocity, jnp.zeros_like(walls)]
     rho = [state.density, jnp.full(walls.shape[0], config.rho0, state.density.dtype)]
-    for image in config.images:
-        p, v = mirror(state.position, state.velocity, image)
+    for image, (a, b) in zip(config.images, _slices(config), strict=True):
+        idx = ghosts[a:b]
+        x, v, r = state.position[idx], state.velocity[idx], state.density[idx]
+        p, u = mirror(x, v, image)
+        if config.physics.gravity and any(axis == 1 for axis, _, _ in image):
+            r = _ghost_density(config, r, x[:, 1], p[:, 1])
         pos.append(p)
-        vel.append(v)
-        rho.append(state.density)
+        vel.append(u)
+        rho.append(r)
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
 
 
-def slip_bounds(config: Config) -> dict[int, tuple[float, float]]:
-    """{axis: (lo, hi)} of the slip planes; the fluid lies between each pair."""
-    planes: dict[int, list[float]] = {}
-    for image in config.images:
-        if len(image) == 1:
-            axis, plane = image[0]
-            planes.setdefault(axis, []).append(plane)
-    return {a: (min(p), max(p)) for a, p in planes.items() if len(p) == 2}
-
-
-def reflect_into_slip_box(config: Config, state: State) -> State:
-    """Specular reflection of any particle that stepped through a slip plane.
-
-    The mirror ghosts repel a particle only through pressure, which vanishes at a free
-    surface; a perfect-slip wall is also impermeable, so a crossing is undone here.
-    """
-    x, v = state.position, state.velocity
-    for axis, (lo, hi) in slip_bounds(config).items():
-        xa, va = x[:, axis], v[:, axis]
-        below, above = xa < lo, xa > hi
-        xa = jnp.where(below, 2.0 * lo - xa, jnp.where(above, 2.0 * hi - xa, xa))
-        va = jnp.where(below | above, -va, va)
-        x, v = x.at[:, axis].set(xa), v.at[:, axis].set(va)
-    return state._replace(position=x, velocity=v)
-
-
-def extend_scalar(config: Config, fluid_values, wall_value: float = 0.0):
+def extend_scalar(config: Config, fluid_values, ghosts, wall_value: float = 0.0):
     """A per-particle scalar (Nf,) extended to all points: walls get ``wall_value``,
     ghosts their parent's value."""
     parts = [fluid_values, jnp.full(config.n_wall, wall_value, fluid_values.dtype)]
-    parts += [fluid_values] * len(config.images)
-    return jnp.concatenate(parts)
+    return jnp.concatenate(parts + [fluid_values[ghosts]])
+
+
+def reflect_into_fluid_side(config: Config, state: State) -> State:
+    """Specular reflection of any particle that stepped through a mirror plane.
+
+    Ghosts repel an approaching particle only through pressure, which is weak in a thin
+    splash; a face is impermeable, so a crossing (rare; the wall particles and the ghost
+    pressure act first) is undone here.
+    """
+    x, v = state.position, state.velocity
+    for axis, plane, side in config.planes:
+        xa, va = x[:, axis], v[:, axis]
+        out = side * (xa - plane) < 0.0
+        x = x.at[:, axis].set(jnp.where(out, 2.0 * plane - xa, xa))
+        v = v.at[:, axis].set(jnp.where(out, -va, va))
+    return state._replace(position=x, velocity=v)
 
 
 def wall_coefficient(config: Config, wall_k, r2, q, is_wall):
@@ -95,8 +143,12 @@ def wall_coefficient(config: Config, wall_k, r2, q, is_wall):
 
     f_ak = (K / beta) r_ak / |r_ak|^2 W_MK(q) 2 m_k / (m_a + m_k), with equal fluid and
     wall masses so the mass factor is 1; the force is this coefficient times r_ak.
-    r2 (N, K) made safe by the caller (no zeros), is_wall (N, K) bool.
+    q = |r_ak| / h and W_MK reaches 2h, unless config.wall_reach sets a shorter
+    reach (then q is scaled so W_MK ends there). r2 (N, K) made safe by the caller
+    (no zeros), is_wall (N, K) bool.
     """
+    if config.wall_reach is not None:
+        q = q * (2.0 * config.h / config.wall_reach)
     return jnp.where(is_wall, wendland_wall(q) / r2, 0.0) * (wall_k / config.wall_beta)
 
 

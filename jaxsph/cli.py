@@ -70,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--save-every", type=_positive("save-every"), default=0.02, help="frame interval (s)"
     )
     r.add_argument("--precision", default="float32", help="float32 or float64")
+    r.add_argument(
+        "--walls",
+        default="mirror",
+        help="mirror (ghost pressure plus wall particles, default) or particles "
+        "(Monaghan-Kajtar wall particles alone)",
+    )
     r.add_argument("--out", required=True, help="output HDF5 file")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     b = sub.add_parser("bench", help="speed against error over a matrix of runs")
@@ -93,6 +99,8 @@ def _scene_from_args(a):
         raise UsageError(f"unknown model {a.model!r}; choose sph, xsph or les")
     if a.precision not in ("float32", "float64"):
         raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
+    if a.walls not in ("mirror", "particles"):
+        raise UsageError(f"--walls must be mirror or particles, not {a.walls!r}")
     L = a.column_width or KOSHIZUKA_L
     if a.dx is not None:
         nx = int(round(L / a.dx))
@@ -110,8 +118,9 @@ def _scene_from_args(a):
         jax.config.update("jax_enable_x64", True)
     params = {k: v for k, v in (("cs", a.cs), ("eps", a.eps)) if v is not None}
     scene = SCENES[a.scene](
-        dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params
-    )
+        dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
+        mirror_walls=a.walls == "mirror",
+    )  # fmt: skip
     limit = min(stable_dt(scene.config, scene.params))
     if a.dt is not None:
         if a.dt > limit:
@@ -139,7 +148,7 @@ def run(a) -> int:
     scene = _scene_from_args(a)
     c, m = scene.config, scene.meta
     attrs = {k: m[k] for k in ("scene", "model", "H0", "L", "tank_length", "tank_height",
-                                "tank_width")}  # fmt: skip
+                                "tank_width", "walls")}  # fmt: skip
     attrs.update({k: getattr(c, k) for k in ("dim", "dx", "h", "dt", "g", "n_fluid", "n_wall",
                                               "c0", "rho0")})  # fmt: skip
     attrs.update(t_end=a.t_end, precision=a.precision, version=jaxsph.__version__)
@@ -180,7 +189,7 @@ def summary(res, *, precision: str) -> str:
     lines = [
         f"scene {m['scene']}  model {m['model']}  dim {c.dim}  {precision}",
         f"particles: {c.n_fluid} fluid, {c.n_wall} wall"
-        + (f", {c.n_ghost} slip images" if c.n_ghost else ""),
+        + (f", {c.n_ghost} mirror-ghost slots" if c.n_ghost else ""),
         f"steps {res.n_steps} (dt {c.dt:.3g} s, t_end {res.t_end:.4g} s)",
         f"compile {res.compile_s:.2f} s, run {res.run_s:.2f} s, "
         f"{res.particle_steps_per_s / 1e6:.3f} M fluid-particle-steps/s",

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.integrate import rollout
-from jaxsph.neighbors import CELL_OVERFLOW, NEIGHBOR_OVERFLOW
+from jaxsph.neighbors import CELL_OVERFLOW, GHOST_OVERFLOW, NEIGHBOR_OVERFLOW
 from jaxsph.physics import pressure
 from jaxsph.scenes.base import Scene
 from jaxsph.state import Config, State
@@ -65,6 +65,10 @@ def adapt(config: Config, flags: int) -> tuple[Config, str]:
     if flags & NEIGHBOR_OVERFLOW:
         new = config.replace(k_cap=int(math.ceil(config.k_cap * 1.3)) + 1)
         return new, f"neighbour capacity {config.k_cap} -> {new.k_cap}"
+    if flags & GHOST_OVERFLOW:
+        caps = tuple(min(config.n_fluid, int(math.ceil(c * 1.5)) + 1) for c in config.ghost_caps)
+        new = config.replace(ghost_caps=caps)
+        return new, f"ghost slots {sum(config.ghost_caps)} -> {sum(caps)}"
     new = config.replace(rebuild_every=max(1, config.rebuild_every // 2))
     if new.rebuild_every == config.rebuild_every:
         raise SimulationError("skin exceeded with a rebuild every step: dt is too large")

@@ -61,14 +61,18 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table) -
     mid = _axpy(half, state, rate(state))
     corrected = _axpy(half, state, rate(mid))
     new = State(*(2.0 * c - s for c, s in zip(corrected, state, strict=True)))
-    return boundary.reflect_into_slip_box(config, new) if config.images else new
+    return boundary.reflect_into_fluid_side(config, new) if config.planes else new
 
 
 def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=None) -> Table:
     """Neighbour table of fluid particles query_start ... (all by default) among all
     points, with cutoff 2h + skin. ``state`` holds every fluid particle."""
-    points, _, _ = boundary.extend(config, state, walls)
-    return build_table(
+    ghosts, valid, ghost_flags = boundary.ghost_parents(config, state.position)
+    points, _, _ = boundary.extend(config, state, walls, ghosts)
+    active = None
+    if config.n_ghost:
+        active = jnp.concatenate([jnp.ones(config.n_fluid + config.n_wall, bool), valid])
+    table = build_table(
         points,
         config.n_fluid if n_query is None else n_query,
         grid=config.grid,
@@ -77,7 +81,9 @@ def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=N
         k_cap=config.k_cap,
         wall_range=(config.n_fluid, config.n_fluid + config.n_wall),
         query_start=query_start,
+        active=active,
     )
+    return table._replace(ghosts=ghosts, flags=table.flags | ghost_flags)
 
 
 def block(config: Config, params: Params, state: State, walls, remat: bool = True):

@@ -25,6 +25,7 @@ from jaxsph.state import Grid
 CELL_OVERFLOW = 1
 NEIGHBOR_OVERFLOW = 2
 SKIN_EXCEEDED = 4
+GHOST_OVERFLOW = 8
 
 
 class Table(NamedTuple):
@@ -34,7 +35,8 @@ class Table(NamedTuple):
         query's own index. mask: (Nq, K) bool, True for real neighbours.
     count: (Nq,) neighbours found before truncation. flags: int32 overflow bitmask.
     wall: (Nq, K) bool, True where the partner is a wall particle (index in
-    [wall_lo, wall_hi)).
+    [wall_lo, wall_hi)). ghosts: (G,) the fluid parent of each ghost slot
+    (boundary.ghost_parents), fixed with the table; empty without mirror planes.
     """
 
     index: jax.Array
@@ -42,6 +44,7 @@ class Table(NamedTuple):
     wall: jax.Array
     count: jax.Array
     flags: jax.Array
+    ghosts: jax.Array
 
 
 def make_grid(lo, hi, cell: float) -> Grid:
@@ -83,11 +86,14 @@ def build_table(
     k_cap: int,
     wall_range: tuple[int, int] = (0, 0),
     query_start=0,
+    active=None,
 ) -> Table:
     """Neighbours within ``r_cut`` of points query_start ... query_start + n_query - 1,
     among all points.
 
     points: (P, d) positions in m. query_start may be traced (a shard's offset).
+    active: optional (P,) bool; inactive points are left out of every cell (and so of
+    every neighbour set). The returned ``ghosts`` field is empty; callers fill it.
     Candidates come from the 3^d cells around each query; they are filtered by distance
     here, once per rebuild, so the force loops only see the (Nq, k_cap) table.
     """
@@ -95,8 +101,10 @@ def build_table(
     n_points = points.shape[0]
     coords = cell_coords(points, grid)
     cid = _ravel(coords, grid.shape)
+    if active is not None:  # inactive points go to a spare cell past the last one
+        cid = jnp.where(active, cid, grid.n_cells)
     order = jnp.argsort(cid)
-    counts = jnp.zeros(grid.n_cells, jnp.int32).at[cid].add(1)
+    counts = jnp.zeros(grid.n_cells + 1, jnp.int32).at[cid].add(1)[: grid.n_cells]
     starts = jnp.cumsum(counts) - counts
     flags = jnp.where(jnp.max(counts) > cell_cap, CELL_OVERFLOW, 0)
 
@@ -127,7 +135,8 @@ def build_table(
     index = index.at[rows[:, None], col].set(cand)[:, :k_cap]
     mask = jnp.arange(k_cap)[None, :] < jnp.minimum(count, k_cap)[:, None]
     wall = mask & (index >= wall_range[0]) & (index < wall_range[1])
-    return Table(index=index, mask=mask, wall=wall, count=count, flags=flags.astype(jnp.int32))
+    return Table(index=index, mask=mask, wall=wall, count=count,
+                 flags=flags.astype(jnp.int32), ghosts=jnp.zeros(0, jnp.int32))  # fmt: skip
 
 
 def brute_force(points, n_query: int, r_cut: float) -> list[set[int]]:

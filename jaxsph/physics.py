@@ -99,7 +99,7 @@ def rates(
     ph = config.physics
     m = config.mass
     d = config.dim
-    pos, vel, rho = boundary.extend(config, state, walls)
+    pos, vel, rho = boundary.extend(config, state, walls, table.ghosts)
     # One gather of everything a partner contributes: position, velocity, density and
     # p / rho^2 (the EOS power is taken per particle, not per pair).
     packed = jnp.concatenate([pos, vel, rho[:, None], (pressure(config, rho) / rho**2)[:, None]], 1)
@@ -135,7 +135,7 @@ def rates(
             nu_t_all = (
                 nu_t if axis_name is None else jax.lax.all_gather(nu_t, axis_name, tiled=True)
             )
-            nu_t_b = boundary.extend_scalar(config, nu_t_all)[table.index]
+            nu_t_b = boundary.extend_scalar(config, nu_t_all, table.ghosts)[table.index]
             # Wall partners carry no eddy viscosity of their own: use the fluid's.
             nu_t_b = jnp.where(pairs.wall, nu_t[:, None], nu_t_b)
             nu_ab = nu_ab + 0.5 * (nu_t[:, None] + nu_t_b)

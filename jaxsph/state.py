@@ -13,6 +13,7 @@ and the particle ``State``.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import NamedTuple
 
 import jax
@@ -116,6 +117,16 @@ class Grid:
         return n
 
 
+def image_sets(planes) -> tuple[tuple[tuple[int, float, int], ...], ...]:
+    """Every non-empty set of planes with at most one plane per axis: each plane's
+    image, and the corner images of two (or three) planes on different axes."""
+    by_axis: dict[int, list] = {}
+    for plane in planes:
+        by_axis.setdefault(plane[0], []).append(tuple(plane))
+    combos = itertools.product(*([None, *ps] for ps in by_axis.values()))
+    return tuple(img for c in combos if (img := tuple(p for p in c if p is not None)))
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     """Static description of a simulation; hashable, so it is a jit static argument.
@@ -123,9 +134,10 @@ class Config:
     dim: 2 or 3. dx: initial particle spacing (m); h: smoothing length (m).
     mass: fluid particle mass (kg); rho0 (kg/m^3), c0 (m/s), gamma: Tait EOS (eq. 22-23).
     dt: time step (s). n_fluid, n_wall: particle counts. wall_beta: boundary spacing is
-    dx / wall_beta. images: the mirror images that make perfect-slip planes; each image
-    is a tuple of (axis, plane position) reflections applied in turn (one reflection
-    for a plane, two for the corner image of two planes).
+    dx / wall_beta. wall_reach: range of the wall repulsion (m; None: 2h).
+    planes: mirror planes (axis, position, side), side +1 where the fluid lies on the
+    positive side; their images (boundary.py) supply the fluid missing beyond the plane.
+    ghost_caps: the number of ghost slots per image (``images``).
     grid, cell_cap, k_cap, skin, rebuild_every: the neighbour list (see neighbors.py).
     shards: number of devices the fluid rows are split over (1: no sharding).
     """
@@ -148,12 +160,22 @@ class Config:
     gamma: float = 7.0
     g: float = 9.81
     wall_beta: float = 2.0
-    images: tuple[tuple[tuple[int, float], ...], ...] = ()
+    wall_reach: float | None = None
+    planes: tuple[tuple[int, float, int], ...] = ()
+    ghost_caps: tuple[int, ...] = ()
     shards: int = 1
+
+    def __post_init__(self):
+        if len(self.ghost_caps) != len(self.images):
+            raise ValueError(f"{len(self.images)} images but {len(self.ghost_caps)} ghost caps")
+
+    @property
+    def images(self) -> tuple[tuple[tuple[int, float, int], ...], ...]:
+        return image_sets(self.planes)
 
     @property
     def n_ghost(self) -> int:
-        return self.n_fluid * len(self.images)
+        return sum(self.ghost_caps)
 
     @property
     def n_points(self) -> int:

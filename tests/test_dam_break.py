@@ -1,7 +1,9 @@
 """The 2D water-column collapse at coarse resolution follows the Koshizuka & Oka front.
 
-Measured (nx = 10, `les`, float64, dt = 2e-4 s, to 0.3 s): RMS 0.355, 0.076 after a
-+31.5 ms shift; at the paper's nx = 20 (float32): 0.354 and 0.079 (+32 ms).
+Measured (nx = 10, `les`, float64, dt = 2e-4 s, to 0.3 s): RMS 0.183, 0.095 after a
++14.5 ms shift. With the wall particles alone (mirror_walls=False, whose constant
+repulsion over-pushes the fluid near the walls) it was 0.355 and 0.076 (+31.5 ms),
+which the first bound rejects.
 """
 
 import numpy as np
@@ -18,8 +20,8 @@ def test_dam_break_front_follows_experiment():
     rms = data.front_rms(res.front_t, res.front_x, d)
     shift, rms_shift = data.best_shift_rms(res.front_t, res.front_x, d)
     print(f"front RMS {rms:.3f}, best shift {shift * 1e3:.1f} ms -> {rms_shift:.3f}")
-    assert rms < 0.40
-    assert rms_shift < 0.10
+    assert rms < 0.25
+    assert rms_shift < 0.12
     # The front starts at Z = 1 and moves monotonically forward until the far wall.
     z = res.front_x / sc.meta["L"]
     assert abs(z[0] - 1.0) < 1e-9

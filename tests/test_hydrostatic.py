@@ -1,42 +1,59 @@
-"""A tank of still water stays at rest and inside its walls.
+"""A tank of still water stays at rest, carries its weight and keeps every particle in.
 
-Measured (nx = 10, 20 x 10 particles, `sph` model, alpha = 0.1): max |v| / sqrt(g H0)
-= 0.060 at 0.5 s, 0.039 at 1.0 s, 0.010 at 1.5 s; the noise is an acoustic standing
-wave launched by the free surface and the wall stand-off, and decays only through
-the artificial viscosity (the `les` model, with water's nu, keeps ~0.2). The bed
-pressure is a least-squares line p(y), extrapolated to the bed: measured 1.084 rho g H0
-at t = 2 s, with a gradient 1.076 rho g (max |v| 0.019 sqrt(g H0)).
-
-The issue asks for max |v| < 1 % and the bed pressure within 3 %; this wall model does
-not reach that yet, so the bounds below (3 %, 10 %) are what it does reach, kept tight
-enough to catch a regression. See the README's known limitations.
+The tank faces are mirror planes whose ghosts supply the pressure of the missing
+fluid (boundary.py); the Monaghan-Kajtar wall particles add friction and a short
+backstop. Measured (nx = 10, 20 x 10 particles, float64, 1 s):
+* from the hydrostatic lattice: max |v| / sqrt(g H0) = 1e-4 (`sph`) and 5e-4 (`les`),
+  bed pressure 0.994 rho g H0;
+* from a lattice jittered by up to 0.1 dx (`sph`): max |v| / sqrt(g H0) 0.0078 to
+  0.0087 from 0.6 s on, bed pressure within 2.5 %.
+The Monaghan-Kajtar-only boundary (mirror_walls=False) fails the first bound
+(max |v| ~ 0.02 sqrt(g H0) after 1 s, bed pressure 1.08).
 """
+
+import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxsph.driver import simulate
 from jaxsph.physics import pressure
 from jaxsph.scenes import hydrostatic
 
 
-def test_hydrostatic_tank_settles_and_carries_its_weight():
+def _check_rest(res, H0, *, after: float):
+    c = res.scene.config
+    v_ref = np.sqrt(9.81 * H0)
+    for f in res.frames:
+        x = f["position"]
+        # No particle crosses a tank face (bed y = 0, side walls x = 0 and 2 H0).
+        assert x[:, 1].min() > 0.0 and x[:, 0].min() > 0.0 and x[:, 0].max() < 2 * H0
+        if f["t"] < after - 1e-9:
+            continue
+        vmax = np.max(np.linalg.norm(f["velocity"], axis=1))
+        assert vmax < 0.01 * v_ref, (f["t"], vmax / v_ref)
+        # Bed pressure: a least-squares line p(y) through the middle half of the tank,
+        # extrapolated to the bed, against rho g H0.
+        p = np.asarray(pressure(c, jnp.asarray(f["density"])))
+        mid = np.abs(x[:, 0] - H0) < 0.5 * H0
+        _, p_bed = np.polyfit(x[mid, 1], p[mid], 1)
+        assert abs(p_bed / (1000.0 * 9.81 * H0) - 1.0) < 0.03, (f["t"], p_bed)
+        assert abs(x[:, 1].max() - H0) < c.dx  # the free surface stays flat
+
+
+@pytest.mark.parametrize("model", ["sph", "les"])
+def test_hydrostatic_tank_stays_at_rest(model):
+    sc = hydrostatic(nx=10, model=model, precision="float64")
+    res = simulate(sc, t_end=1.0, save_every=0.1, keep_frames=True)
+    _check_rest(res, sc.meta["H0"], after=0.5)
+
+
+def test_jittered_tank_settles():
     sc = hydrostatic(nx=10, model="sph", precision="float64")
-    res = simulate(sc, t_end=2.0, save_every=0.1)
-    c, s = res.scene.config, res.state
-    H0 = sc.meta["H0"]
-    vmax = float(jnp.max(jnp.linalg.norm(s.velocity, axis=1)))
-    print("vmax / sqrt(g H0)", vmax / np.sqrt(9.81 * H0))
-    assert vmax < 0.03 * np.sqrt(9.81 * H0)
-    x = np.asarray(s.position)
-    assert x[:, 1].min() > 0.0 and x[:, 0].min() > 0.0 and x[:, 0].max() < 2 * H0
-    # Still water: the free surface is flat to within a particle spacing.
-    top = x[:, 1].max()
-    assert abs(top - H0) < c.dx
-    # Bed pressure: a least-squares line p(y) through the middle half of the tank,
-    # extrapolated to the bed, against rho g H0.
-    p = np.asarray(pressure(c, s.density))
-    mid = np.abs(x[:, 0] - H0) < 0.5 * H0
-    slope, p_bed = np.polyfit(x[mid, 1], p[mid], 1)
-    print("p_bed / rho g H0", p_bed / (1000 * 9.81 * H0), "slope / rho g", -slope / (1000 * 9.81))
-    assert abs(p_bed / (1000.0 * 9.81 * H0) - 1.0) < 0.10
+    rng = np.random.default_rng(0)
+    x = np.asarray(sc.state.position)
+    x = x + 0.1 * sc.config.dx * rng.uniform(-1.0, 1.0, x.shape)
+    sc = dataclasses.replace(sc, state=sc.state._replace(position=jnp.asarray(x)))
+    res = simulate(sc, t_end=1.0, save_every=0.1, keep_frames=True)
+    _check_rest(res, sc.meta["H0"], after=0.6)

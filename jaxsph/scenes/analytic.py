@@ -40,16 +40,7 @@ def taylor_green(
     phys = physics or Physics(
         viscosity="pi", visc_pairs="all", xsph=False, les=False, wall_friction=False, gravity=False
     )
-    images = (
-        ((0, 0.0),),
-        ((0, side),),
-        ((1, 0.0),),
-        ((1, side),),
-        ((0, 0.0), (1, 0.0)),
-        ((0, 0.0), (1, side)),
-        ((0, side), (1, 0.0)),
-        ((0, side), (1, side)),
-    )
+    planes = ((0, 0.0, 1), (0, side, -1), (1, 0.0, 1), (1, side, -1))
     # Start from the vortex's own pressure, p = rho U^2 / 4 (cos 2kx + cos 2ky), so no
     # acoustic transient is launched; densities from the Tait EOS.
     c0 = speed / mach
@@ -71,7 +62,7 @@ def taylor_green(
         box_lo=[-margin + side / 2] * 2,
         box_hi=[margin + side / 2] * 2,
         v_scale=speed,
-        images=images,
+        planes=planes,
         dtype=dtype,
         params=p,
         meta=dict(scene="taylor-green", k=k, side=side, speed=speed),
@@ -110,7 +101,6 @@ def fluid_blob(
         box_lo=[-side] * dim,
         box_hi=[2 * side] * dim,
         v_scale=3.0 * speed,
-        images=(),
         dtype=dtype,
         params=params,
         meta=dict(scene="blob"),

@@ -12,7 +12,7 @@ import numpy as np
 from jaxsph import boundary
 from jaxsph.integrate import stable_dt
 from jaxsph.neighbors import make_grid, suggest_capacity
-from jaxsph.state import Config, Params, Physics, State, make_params
+from jaxsph.state import Config, Params, Physics, State, image_sets, make_params
 
 H_OVER_DX = 1.3  # [decision] PHYSICS.md: the paper does not give h / dx
 SKIN_OVER_H = 0.5
@@ -99,7 +99,9 @@ def assemble(
     box_lo,
     box_hi,
     v_scale: float,
-    images=(),
+    planes=(),
+    ghost_region=None,
+    wall_reach=None,
     dtype=jnp.float32,
     params: dict | None = None,
     meta: dict | None = None,
@@ -110,7 +112,10 @@ def assemble(
     box_lo, box_hi: the region the cell grid covers (points outside are clipped into
     edge cells, which stays correct). v_scale: the speed (m/s) used to choose how many
     steps a neighbour table is reused; a run that moves faster is caught by the skin
-    check and re-run with a shorter interval.
+    check and re-run with a shorter interval. planes: mirror planes (Config.planes).
+    ghost_region: (lo, hi) of the box the fluid can reach, which bounds how many
+    particles can be near a plane and so sizes each image's ghost slots (without it,
+    every image gets a slot per fluid particle). wall_reach: Config.wall_reach.
     """
     dim = fluid.shape[1]
     h = H_OVER_DX * dx
@@ -138,8 +143,11 @@ def assemble(
         skin=skin,
         rebuild_every=1,
         physics=physics,
-        images=tuple(images),
+        planes=tuple(planes),
+        wall_reach=wall_reach,
+        ghost_caps=(fluid.shape[0],) * len(image_sets(planes)),
     )
+    proto = proto.replace(ghost_caps=_ghost_caps(proto, fluid, ghost_region))
     if dt is None:
         dt = min(1.0e-4, 0.999 * min(stable_dt(proto, prm)))
     vel = np.zeros_like(fluid) if velocity is None else velocity
@@ -149,9 +157,15 @@ def assemble(
         density=jnp.asarray(density, dtype),
     )
     walls_j = jnp.asarray(walls.reshape(-1, dim), dtype)
-    points, _, _ = boundary.extend(proto, state, walls_j)
+    ghosts, valid, _ = boundary.ghost_parents(proto, state.position)
+    points, _, _ = boundary.extend(proto, state, walls_j, ghosts)
+    keep = np.concatenate([np.ones(fluid.shape[0] + n_wall, bool), np.asarray(valid)])
     cell_cap, k_cap = suggest_capacity(
-        np.asarray(points), fluid.shape[0], grid=grid, r_cut=proto.r_list, margin=capacity_margin
+        np.asarray(points)[keep],
+        fluid.shape[0],
+        grid=grid,
+        r_cut=proto.r_list,
+        margin=capacity_margin,
     )
     rebuild = max(1, min(50, int(0.5 * skin / (max(v_scale, 1e-12) * dt))))
     config = proto.replace(
@@ -161,6 +175,28 @@ def assemble(
         rebuild_every=rebuild,
     )
     return Scene(config=config, params=prm, state=state, walls=walls_j, meta=dict(meta or {}))
+
+
+def _ghost_caps(config: Config, fluid: np.ndarray, region) -> tuple[int, ...]:
+    """Ghost slots per image: how many particles at spacing dx fit in the part of
+    ``region`` within the list cutoff of the image's planes (20 % margin), and never
+    fewer than 1.5 times the number near them now; at most one per fluid particle."""
+    n = fluid.shape[0]
+    x = jnp.asarray(fluid)
+    caps = []
+    for image in config.images:
+        now = int(jnp.sum(boundary.near_image(config, x, image, config.r_list)))
+        if region is None:
+            caps.append(n)
+            continue
+        lo, hi = region
+        fit = 1.2
+        axes = {axis for axis, _, _ in image}
+        for a in range(config.dim):
+            span = config.r_list + config.dx if a in axes else hi[a] - lo[a]
+            fit *= math.ceil(span / config.dx)
+        caps.append(int(min(n, max(fit, 1.5 * now + 8))))
+    return tuple(caps)
 
 
 def speed_of_sound(depth: float, g: float = 9.81) -> float:

@@ -23,7 +23,13 @@ SLAB_LAYERS = 4  # particles across the paper's 3D slab
 # (at dx/2 in front of it) starts one dx from the wall line, near where the repulsion
 # balances the hydrostatic load; the front is measured from the inner face.
 WALL_OFFSET = 0.5
-WALL_SAFETY = 1.0
+# [decision] With mirror walls the tank faces carry the water by the ghosts' pressure;
+# the wall particles stay for friction and as a backstop against impacts. The backstop
+# keeps the K that alone would carry the column (mirror_walls=False, the
+# Monaghan-Kajtar-only boundary, which cannot hold a tank at rest: see README) but
+# reaches only WALL_REACH dx, the rest stand-off, so it is silent in still water.
+WALL_BACKSTOP = 1.0
+WALL_REACH = 1.0
 
 
 def tank_walls(
@@ -67,12 +73,12 @@ def wall_support(walls: np.ndarray, probe: np.ndarray, h: float, beta: float) ->
 
 
 def _slab(dim: int, dx: float, layers: int):
-    """(thickness, slip images, z span of the walls) for a 3D slab; empty in 2D."""
+    """(thickness, slip planes, z span of the walls) for a 3D slab; empty in 2D."""
     if dim == 2:
         return 0.0, (), None
     width = layers * dx
     reach = 2.0 * 1.3 * dx + 0.5 * dx
-    return width, (((2, 0.0),), ((2, width),)), (-reach, width + reach)
+    return width, ((2, 0.0, 1), (2, width, -1)), (-reach, width + reach)
 
 
 def _tank_scene(
@@ -88,6 +94,7 @@ def _tank_scene(
     physics_overrides: dict | None,
     params: dict | None,
     fluid_counts,
+    mirror_walls: bool,
     depth: float,
     length: float,
     v_scale: float,
@@ -103,7 +110,9 @@ def _tank_scene(
     L = float(column_width)
     dx = L / nx
     wall_h = 4.0 * L
-    width, images, z_span = _slab(dim, dx, layers)
+    width, planes, z_span = _slab(dim, dx, layers)
+    if mirror_walls:
+        planes = ((0, 0.0, 1), (0, length, -1), (1, 0.0, 1)) + planes
     counts = tuple(fluid_counts) + ((layers,) if dim == 3 else ())
     fluid = lattice(counts, dx)
     c0 = speed_of_sound(depth)
@@ -122,7 +131,8 @@ def _tank_scene(
     # Monaghan & Kajtar's K ~ g H0 is the same order (here K is about 1.2 g H0).
     probe = fluid[np.argmin(np.abs(fluid[:, 0] - 0.5 * fluid_counts[0] * dx) + fluid[:, 1])]
     phi = wall_support(walls, probe, 1.3 * dx, 2.0)
-    params = {"wall_k": WALL_SAFETY * 9.81 * depth / (dx * phi), **(params or {})}
+    k_carry = 9.81 * depth / (dx * phi)
+    params = {"wall_k": (WALL_BACKSTOP if mirror_walls else 1.0) * k_carry, **(params or {})}
     margin = 2.0 * 1.3 * dx * 2
     lo = [-margin, -margin] + ([-width - margin] if dim == 3 else [])
     hi = [length + margin, wall_h + 2.0 * L] + ([2 * width + margin] if dim == 3 else [])
@@ -136,6 +146,7 @@ def _tank_scene(
         tank_width=width,
         nx=nx,
         g=9.81,
+        walls="mirror" if mirror_walls else "particles",
     )
     return assemble(
         fluid=fluid,
@@ -149,7 +160,9 @@ def _tank_scene(
         box_lo=lo,
         box_hi=hi,
         v_scale=v_scale,
-        images=images,
+        planes=planes,
+        ghost_region=((0.0,) * dim, (length, wall_h, width)[:dim]),
+        wall_reach=WALL_REACH * dx if mirror_walls else None,
         dtype=dtype,
         params=params,
         meta=meta,
@@ -170,12 +183,14 @@ def _tank_factory(name: str, *, counts, depth, length, v_scale, doc: str):
         layers: int = SLAB_LAYERS,
         physics_overrides: dict | None = None,
         params: dict | None = None,
+        mirror_walls: bool = True,
     ) -> Scene:
         L = float(column_width)
         return _tank_scene(
             scene=name, dim=dim, model=model, nx=nx, column_width=column_width, dt=dt,
             precision=precision, layers=layers, physics_overrides=physics_overrides,
-            params=params, fluid_counts=counts(nx), depth=depth(L), length=length(L),
+            params=params, fluid_counts=counts(nx), mirror_walls=mirror_walls,
+            depth=depth(L), length=length(L),
             v_scale=v_scale(L),
         )  # fmt: skip
 
