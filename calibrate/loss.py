@@ -48,7 +48,11 @@ class Problem:
     def n_blocks(self) -> int:
         c = self.scene.config
         t_end = float(self.window.t[-1]) + self.max_shift + 0.005
-        return int(math.ceil(t_end / (c.dt * c.rebuild_every)))
+        n = int(math.ceil(t_end / (c.dt * c.rebuild_every)))
+        # Round up to inner * outer blocks with inner ~ sqrt(n): the rollout's two-level
+        # checkpointing needs a divisor near sqrt(n) (a prime n would have none).
+        inner = math.isqrt(n - 1) + 1
+        return inner * -(-n // inner)
 
     @property
     def t_end(self) -> float:

@@ -20,6 +20,9 @@ import sys
 import time
 
 T_END = 0.3
+#: The float64 rows of the two largest cases (2D nx = 80, 3D) run to T_SHORT only: they
+#: measure the speed of float64, whose front error the smaller rows show equals float32's.
+T_SHORT = 0.05
 FULL = {
     "2d_nx": (10, 20, 40, 80),
     "3d": True,
@@ -110,8 +113,10 @@ def run_row(spec: dict) -> dict:
     r2 = np.sum((x[:, None, :] - points[np.asarray(tab.index)]) ** 2, -1)
     within = float(np.mean(np.sum(np.asarray(tab.mask) & (r2 < (2 * c.h) ** 2), axis=1)))
     d = expdata.load("koshizuka-oka-1996")
-    rms = expdata.front_rms(res.front_t, res.front_x, d)
-    shift, rms_s = expdata.best_shift_rms(res.front_t, res.front_x, d)
+    rms = shift = rms_s = None
+    if spec["t_end"] >= T_END:
+        rms = expdata.front_rms(res.front_t, res.front_x, d)
+        shift, rms_s = expdata.best_shift_rms(res.front_t, res.front_x, d)
     steps = res.n_steps
     row = dict(spec)
     row.update(
@@ -157,23 +162,33 @@ def grad_ratio(scene, names) -> float:
     return (time.perf_counter() - t) / tf
 
 
-def matrix(quick: bool) -> list[dict]:
-    m = QUICK if quick else FULL
+def matrix(quick: bool, nx=None, precisions=None) -> list[dict]:
+    """The rows to run; nx and precisions (tuples) narrow the chosen matrix."""
+    m = dict(QUICK if quick else FULL)
+    if nx is not None:
+        m["2d_nx"] = tuple(n for n in m["2d_nx"] if n in nx)
+    if precisions is not None:
+        m["precisions"] = tuple(p for p in m["precisions"] if p in precisions)
     specs = []
+    name = "quick" if quick else "full"
+
+    def t_end(dim, nx, prec):
+        return T_SHORT if prec == "float64" and (dim == 3 or nx >= 80) else T_END
+
     for prec in m["precisions"]:
         for model in m["models"]:
             for nx in m["2d_nx"]:
-                specs.append(dict(dim=2, nx=nx, model=model, precision=prec, t_end=T_END,
-                                  matrix="quick" if quick else "full"))  # fmt: skip
+                specs.append(dict(dim=2, nx=nx, model=model, precision=prec,
+                                  t_end=t_end(2, nx, prec), matrix=name))  # fmt: skip
             if m["3d"]:
-                specs.append(dict(dim=3, nx=20, model=model, precision=prec, t_end=T_END,
-                                  matrix="full"))  # fmt: skip
+                specs.append(dict(dim=3, nx=20, model=model, precision=prec,
+                                  t_end=t_end(3, 20, prec), matrix=name))  # fmt: skip
     return specs
 
 
 COLUMNS = [
     ("dim", "{}"), ("nx", "{}"), ("model", "{}"), ("precision", "{}"), ("n_fluid", "{}"),
-    ("steps", "{}"), ("compile_s", "{:.1f}"), ("run_s", "{:.1f}"),
+    ("t_end", "{}"), ("steps", "{}"), ("compile_s", "{:.1f}"), ("run_s", "{:.1f}"),
     ("particle_steps_per_s", "{:.3g}"), ("interactions_per_s", "{:.3g}"),
     ("fraction_of_gather_limit", "{:.2f}"), ("peak_rss_mb", "{:.0f}"),
     ("front_rms_dz", "{:.3f}"), ("front_rms_dz_shifted", "{:.3f}"), ("grad_over_forward", "{:.2f}"),
@@ -209,6 +224,8 @@ def plot(rows: list[dict], path: str) -> None:
     fig, ax = plt.subplots(figsize=(7, 5))
     marks = {"sph": "o", "xsph": "s", "les": "^"}
     for r in rows:
+        if r.get("front_rms_dz") is None:
+            continue
         color = "C0" if r["precision"] == "float32" else "C1"
         ax.scatter(r["run_s"], r["front_rms_dz"], marker=marks[r["model"]], color=color)
         ax.annotate(f"{r['dim']}D nx{r['nx']}", (r["run_s"], r["front_rms_dz"]), fontsize=7)
@@ -231,8 +248,15 @@ def main(a) -> int:
         print(json.dumps(run_row(json.loads(a.row))))
         return 0
     mach = machine()
-    specs = matrix(a.quick)
-    command = "jaxsph bench" + (" --quick" if a.quick else "")
+    nx = tuple(int(v) for v in a.nx.split(",")) if a.nx else None
+    precisions = tuple(a.precisions.split(",")) if a.precisions else None
+    specs = matrix(a.quick, nx, precisions)
+    command = " ".join(
+        ["jaxsph bench"]
+        + (["--quick"] if a.quick else [])
+        + ([f"--nx {a.nx}"] if a.nx else [])
+        + ([f"--precisions {a.precisions}"] if a.precisions else [])
+    )
     rows: list[dict] = []
     for i, spec in enumerate(specs):
         label = f"{spec['dim']}D nx {spec['nx']} {spec['model']} {spec['precision']}"
@@ -248,8 +272,14 @@ def main(a) -> int:
             continue
         row = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append(row)
-        print(f"    {row['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, "
-              f"front RMS {row['front_rms_dz']:.3f} ({row['front_rms_dz_shifted']:.3f} shifted)",
+        err = (
+            "front RMS {:.3f} ({:.3f} shifted)".format(
+                row["front_rms_dz"], row["front_rms_dz_shifted"]
+            )
+            if row["front_rms_dz"] is not None
+            else "speed only"
+        )
+        print(f"    {row['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, {err}",
               flush=True)  # fmt: skip
         good = [r for r in rows if "error" not in r]
         if a.json:

@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     b = sub.add_parser("bench", help="speed against error over a matrix of runs")
     b.add_argument("--quick", action="store_true", help="the small matrix (minutes)")
+    b.add_argument("--nx", default=None, help="only these 2D resolutions, e.g. 10,20")
+    b.add_argument("--precisions", default=None, help="only these precisions, e.g. float32,float64")
     b.add_argument("--json", default=None, help="write the rows as JSON here")
     b.add_argument("--markdown", default=None, help="write a Markdown table here")
     b.add_argument("--plot", default=None, help="write the error-against-time plot here")

@@ -75,6 +75,22 @@ def adapt(config: Config, flags: int) -> tuple[Config, str]:
     return new, f"skin exceeded: rebuild every {config.rebuild_every} -> {new.rebuild_every} steps"
 
 
+#: Capacities may grow this much over a scene's own before a run is called unstable:
+#: water near its rest density cannot crowd a cell or a neighbourhood much beyond its
+#: start, so runaway growth means particles are clumping.
+MAX_GROWTH = 4.0
+
+
+def _check_growth(start: Config, now: Config, *, step: int) -> None:
+    for name in ("cell_cap", "k_cap"):
+        if getattr(now, name) > MAX_GROWTH * getattr(start, name):
+            t = step * now.dt
+            raise SimulationError(
+                f"step {step} (t = {t:.4f} s): particles are clumping ({name} grew from "
+                f"{getattr(start, name)} to {getattr(now, name)}); the run is unstable"
+            )
+
+
 def check_state(scene: Scene, state: State, *, step: int, t: float) -> None:
     """Raise SimulationError naming the first non-finite value or escaped particle."""
     for name in ("position", "velocity", "density"):
@@ -129,10 +145,12 @@ def simulate(
         if log:
             log(msg)
 
+    # A chunk is a whole number of table rebuilds, no longer than save_every (so the
+    # output interval never exceeds it); shortening the chunk instead of the rebuild
+    # interval keeps a prime step count from forcing a rebuild every step.
     chunk_steps = max(1, int(round(save_every / config.dt)))
     rebuild = min(config.rebuild_every, chunk_steps)
-    while chunk_steps % rebuild:
-        rebuild -= 1
+    chunk_steps -= chunk_steps % rebuild
     config = config.replace(rebuild_every=rebuild)
     n_chunks = max(1, int(math.ceil(t_end / (chunk_steps * config.dt) - 1e-9)))
     walls = np.asarray(scene.walls)
@@ -190,6 +208,9 @@ def simulate(
                 if flags == 0:
                     break
                 config, what = adapt(config, flags)
+                _check_growth(scene.config, config, step=step)
+                while chunk_steps % config.rebuild_every:  # keep whole blocks per chunk
+                    config = config.replace(rebuild_every=config.rebuild_every - 1)
                 say(f"step {step}: {what}; re-running the chunk")
             n_blocks = chunk_steps // config.rebuild_every
             t_blocks = (step + config.rebuild_every * np.arange(1, n_blocks + 1)) * config.dt
