@@ -145,12 +145,17 @@ def simulate(
         if log:
             log(msg)
 
-    # A chunk is a whole number of table rebuilds, no longer than save_every (so the
-    # output interval never exceeds it); shortening the chunk instead of the rebuild
-    # interval keeps a prime step count from forcing a rebuild every step.
+    # A chunk is a whole number of table rebuilds. The rebuild interval becomes the
+    # largest divisor of the chunk's steps not above it; where that would more than
+    # halve it (a prime step count would force a rebuild every step), the chunk is
+    # shortened to whole blocks instead, so the output interval stays <= save_every.
     chunk_steps = max(1, int(round(save_every / config.dt)))
     rebuild = min(config.rebuild_every, chunk_steps)
-    chunk_steps -= chunk_steps % rebuild
+    divisor = max(r for r in range(1, rebuild + 1) if chunk_steps % r == 0)
+    if 2 * divisor >= rebuild:
+        rebuild = divisor
+    else:
+        chunk_steps -= chunk_steps % rebuild
     config = config.replace(rebuild_every=rebuild)
     n_chunks = max(1, int(math.ceil(t_end / (chunk_steps * config.dt) - 1e-9)))
     walls = np.asarray(scene.walls)
