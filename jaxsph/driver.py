@@ -75,19 +75,22 @@ def adapt(config: Config, flags: int) -> tuple[Config, str]:
     return new, f"skin exceeded: rebuild every {config.rebuild_every} -> {new.rebuild_every} steps"
 
 
-#: Capacities may grow this much over a scene's own before a run is called unstable:
-#: water near its rest density cannot crowd a cell or a neighbourhood much beyond its
-#: start, so runaway growth means particles are clumping.
-MAX_GROWTH = 4.0
+#: Capacities may grow to this multiple of what water near rest density can put in a
+#: cell ((cell / dx)^d) or in a neighbourhood (the ball of radius r_list, in units of
+#: dx^d); beyond it particles are clumping and the run is unstable.
+MAX_CROWDING = 6.0
 
 
-def _check_growth(start: Config, now: Config, *, step: int) -> None:
-    for name in ("cell_cap", "k_cap"):
-        if getattr(now, name) > MAX_GROWTH * getattr(start, name):
-            t = step * now.dt
+def _check_growth(config: Config, *, step: int) -> None:
+    d = config.dim
+    per_cell = (config.grid.cell / config.dx) ** d
+    ball = (math.pi if d == 2 else 4.0 * math.pi / 3.0) * (config.r_list / config.dx) ** d
+    for name, limit in (("cell_cap", per_cell), ("k_cap", ball)):
+        if getattr(config, name) > MAX_CROWDING * limit:
             raise SimulationError(
-                f"step {step} (t = {t:.4f} s): particles are clumping ({name} grew from "
-                f"{getattr(start, name)} to {getattr(now, name)}); the run is unstable"
+                f"step {step} (t = {step * config.dt:.4f} s): particles are clumping "
+                f"({name} grew to {getattr(config, name)}, over {MAX_CROWDING:g} times what "
+                f"water at rest density needs); the run is unstable"
             )
 
 
@@ -213,7 +216,7 @@ def simulate(
                 if flags == 0:
                     break
                 config, what = adapt(config, flags)
-                _check_growth(scene.config, config, step=step)
+                _check_growth(config, step=step)
                 while chunk_steps % config.rebuild_every:  # keep whole blocks per chunk
                     config = config.replace(rebuild_every=config.rebuild_every - 1)
                 say(f"step {step}: {what}; re-running the chunk")
