@@ -11,7 +11,8 @@ import json
 import math
 import sys
 
-from jaxsph.cli import EXIT_BAD_INPUT, UsageError, _nonneg, _Parser, _positive
+from jaxsph.cli import EXIT_BAD_INPUT, EXIT_FAILED, UsageError, _nonneg, _Parser, _positive
+from jaxsph.driver import SimulationError
 
 
 def _common(p):
@@ -349,6 +350,9 @@ def main(argv=None) -> int:
     except (UsageError, ValueError) as e:
         print(f"calibrate: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except SimulationError as e:  # e.g. clumping while the neighbour capacity is grown
+        print(f"calibrate: {e}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

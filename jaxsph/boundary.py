@@ -44,7 +44,7 @@ def point_kinds(config: Config) -> np.ndarray:
     )
 
 
-def near_image(config: Config, position, image, reach: float):
+def near_image(position, image, reach: float):
     """(N,) bool: within ``reach`` of every plane of ``image`` (on the fluid side or beyond)."""
     near = jnp.ones(position.shape[0], bool)
     for axis, plane, side in image:
@@ -59,7 +59,7 @@ def ghost_parents(config: Config, position):
     parents, valid, flags = [], [], jnp.zeros((), jnp.int32)
     n = position.shape[0]
     for image, cap in zip(config.images, config.ghost_caps, strict=True):
-        near = near_image(config, position, image, config.r_list)
+        near = near_image(position, image, config.r_list)
         if cap >= n:
             order = jnp.arange(n, dtype=jnp.int32)
         else:  # near particles first (stable), then far ones as padding
@@ -113,6 +113,18 @@ def extend(config: Config, state: State, walls, ghosts):
         vel.append(u)
         rho.append(r)
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
+
+
+def table_points(config: Config, state: State, walls):
+    """What a table build needs: (points (P, d), active (P,) bool or None, ghosts (G,),
+    flags). Ghost slots are filled from ``state`` (ghost_parents); slots beyond an
+    image's near particles are inactive, to be kept out of the cell list."""
+    ghosts, valid, flags = ghost_parents(config, state.position)
+    points, _, _ = extend(config, state, walls, ghosts)
+    active = None
+    if config.n_ghost:
+        active = jnp.concatenate([jnp.ones(config.n_fluid + config.n_wall, bool), valid])
+    return points, active, ghosts, flags
 
 
 def extend_scalar(config: Config, fluid_values, ghosts, wall_value: float = 0.0):

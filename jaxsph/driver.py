@@ -58,7 +58,18 @@ class RunResult:
 
 
 def adapt(config: Config, flags: int) -> tuple[Config, str]:
-    """The config to re-run with after overflow ``flags``, and what changed (one line)."""
+    """The config to re-run with after overflow ``flags``, and what changed (one line).
+
+    Raises SimulationError when the run cannot be saved by re-running: the skin is
+    exceeded at a rebuild every step, or a capacity has grown past what water at rest
+    could need (particles clumping).
+    """
+    new, what = _grow(config, flags)
+    _check_crowding(new)
+    return new, what
+
+
+def _grow(config: Config, flags: int) -> tuple[Config, str]:
     if flags & CELL_OVERFLOW:
         new = config.replace(cell_cap=int(math.ceil(config.cell_cap * 1.5)) + 1)
         return new, f"cell capacity {config.cell_cap} -> {new.cell_cap}"
@@ -81,17 +92,21 @@ def adapt(config: Config, flags: int) -> tuple[Config, str]:
 MAX_CROWDING = 6.0
 
 
-def _check_growth(config: Config, *, step: int) -> None:
+def _check_crowding(config: Config) -> None:
     d = config.dim
     per_cell = (config.grid.cell / config.dx) ** d
     ball = (math.pi if d == 2 else 4.0 * math.pi / 3.0) * (config.r_list / config.dx) ** d
     for name, limit in (("cell_cap", per_cell), ("k_cap", ball)):
         if getattr(config, name) > MAX_CROWDING * limit:
             raise SimulationError(
-                f"step {step} (t = {step * config.dt:.4f} s): particles are clumping "
-                f"({name} grew to {getattr(config, name)}, over {MAX_CROWDING:g} times what "
-                f"water at rest density needs); the run is unstable"
+                f"particles are clumping ({name} grew to {getattr(config, name)}, over "
+                f"{MAX_CROWDING:g} times what water at rest density needs); the run is unstable"
             )
+
+
+def _divisor(n: int, at_most: int) -> int:
+    """The largest divisor of n that is <= at_most."""
+    return max(r for r in range(1, at_most + 1) if n % r == 0)
 
 
 def check_state(scene: Scene, state: State, *, step: int, t: float) -> None:
@@ -154,7 +169,7 @@ def simulate(
     # shortened to whole blocks instead, so the output interval stays <= save_every.
     chunk_steps = max(1, int(round(save_every / config.dt)))
     rebuild = min(config.rebuild_every, chunk_steps)
-    divisor = max(r for r in range(1, rebuild + 1) if chunk_steps % r == 0)
+    divisor = _divisor(chunk_steps, rebuild)
     if 2 * divisor >= rebuild:
         rebuild = divisor
     else:
@@ -215,10 +230,14 @@ def simulate(
                 flags = int(flags)
                 if flags == 0:
                     break
-                config, what = adapt(config, flags)
-                _check_growth(config, step=step)
-                while chunk_steps % config.rebuild_every:  # keep whole blocks per chunk
-                    config = config.replace(rebuild_every=config.rebuild_every - 1)
+                try:
+                    config, what = adapt(config, flags)
+                except SimulationError as e:
+                    raise SimulationError(
+                        f"step {step} (t = {step * config.dt:.4f} s): {e}"
+                    ) from None
+                # Keep whole blocks per chunk.
+                config = config.replace(rebuild_every=_divisor(chunk_steps, config.rebuild_every))
                 say(f"step {step}: {what}; re-running the chunk")
             n_blocks = chunk_steps // config.rebuild_every
             t_blocks = (step + config.rebuild_every * np.arange(1, n_blocks + 1)) * config.dt

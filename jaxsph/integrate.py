@@ -67,11 +67,7 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table) -
 def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=None) -> Table:
     """Neighbour table of fluid particles query_start ... (all by default) among all
     points, with cutoff 2h + skin. ``state`` holds every fluid particle."""
-    ghosts, valid, ghost_flags = boundary.ghost_parents(config, state.position)
-    points, _, _ = boundary.extend(config, state, walls, ghosts)
-    active = None
-    if config.n_ghost:
-        active = jnp.concatenate([jnp.ones(config.n_fluid + config.n_wall, bool), valid])
+    points, active, ghosts, ghost_flags = boundary.table_points(config, state, walls)
     table = build_table(
         points,
         config.n_fluid if n_query is None else n_query,

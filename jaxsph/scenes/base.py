@@ -157,11 +157,10 @@ def assemble(
         density=jnp.asarray(density, dtype),
     )
     walls_j = jnp.asarray(walls.reshape(-1, dim), dtype)
-    ghosts, valid, _ = boundary.ghost_parents(proto, state.position)
-    points, _, _ = boundary.extend(proto, state, walls_j, ghosts)
-    keep = np.concatenate([np.ones(fluid.shape[0] + n_wall, bool), np.asarray(valid)])
+    points, active, _, _ = boundary.table_points(proto, state, walls_j)
+    points = np.asarray(points)
     cell_cap, k_cap = suggest_capacity(
-        np.asarray(points)[keep],
+        points if active is None else points[np.asarray(active)],
         fluid.shape[0],
         grid=grid,
         r_cut=proto.r_list,
@@ -185,7 +184,7 @@ def _ghost_caps(config: Config, fluid: np.ndarray, region) -> tuple[int, ...]:
     x = jnp.asarray(fluid)
     caps = []
     for image in config.images:
-        now = int(jnp.sum(boundary.near_image(config, x, image, config.r_list)))
+        now = int(jnp.sum(boundary.near_image(x, image, config.r_list)))
         if region is None:
             caps.append(n)
             continue

@@ -28,7 +28,6 @@ WALL_OFFSET = 0.5
 # keeps the K that alone would carry the column (mirror_walls=False, the
 # Monaghan-Kajtar-only boundary, which cannot hold a tank at rest: see README) but
 # reaches only WALL_REACH dx, the rest stand-off, so it is silent in still water.
-WALL_BACKSTOP = 1.0
 WALL_REACH = 1.0
 
 
@@ -131,8 +130,7 @@ def _tank_scene(
     # Monaghan & Kajtar's K ~ g H0 is the same order (here K is about 1.2 g H0).
     probe = fluid[np.argmin(np.abs(fluid[:, 0] - 0.5 * fluid_counts[0] * dx) + fluid[:, 1])]
     phi = wall_support(walls, probe, 1.3 * dx, 2.0)
-    k_carry = 9.81 * depth / (dx * phi)
-    params = {"wall_k": (WALL_BACKSTOP if mirror_walls else 1.0) * k_carry, **(params or {})}
+    params = {"wall_k": 9.81 * depth / (dx * phi), **(params or {})}
     margin = 2.0 * 1.3 * dx * 2
     lo = [-margin, -margin] + ([-width - margin] if dim == 3 else [])
     hi = [length + margin, wall_h + 2.0 * L] + ([2 * width + margin] if dim == 3 else [])
