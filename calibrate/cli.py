@@ -56,6 +56,23 @@ def build_parser():
     f.add_argument("--iterations", type=int, default=15)
     f.add_argument("--learning-rate", type=_positive("learning-rate"), default=0.3)
     f.add_argument(
+        "--joint-t0",
+        action="store_true",
+        help="take gradient steps in t0 too, instead of using the best t0 for each C_S",
+    )
+    f.add_argument(
+        "--smooth",
+        type=_nonneg("smooth"),
+        default=0.0,
+        help="follow the loss smoothed over C_S +- this (Gaussian), from an ensemble",
+    )
+    f.add_argument(
+        "--members",
+        type=int,
+        default=3,
+        help="runs per iteration that estimate the smoothed gradient (with --smooth)",
+    )
+    f.add_argument(
         "--synthetic",
         type=_nonneg("synthetic"),
         default=None,
@@ -77,6 +94,11 @@ def build_parser():
     r.add_argument("--param", default="cs", help="cs, eps or t0")
     r.add_argument(
         "--values", default="0,0.05,0.1,0.15,0.2,0.25,0.3", help="comma-separated values"
+    )
+    r.add_argument(
+        "--best-t0",
+        action="store_true",
+        help="use the best t0 at each value (the loss with t0 profiled out), not t0 = 0",
     )
     r.add_argument("--plot", default=None)
     return p
@@ -139,17 +161,17 @@ def cmd_gradcheck(a) -> int:
     theta = {"cs": jnp.asarray(a.cs, dtype), "eps": jnp.asarray(a.eps, dtype)}
 
     def value_grad(p):
-        (val, flags), g = jax.jit(jax.value_and_grad(make_loss(p), has_aux=True))(theta)
-        return (val, g), flags
+        (val, aux), g = jax.jit(jax.value_and_grad(make_loss(p), has_aux=True))(theta)
+        return (val, g), aux["flags"]
 
     (val, g), pb = run_adapting(value_grad, pb)
     loss = jax.jit(make_loss(pb))
 
     def f(th):
-        v, flags = loss(th)
-        if int(flags):
-            raise RuntimeError(f"neighbour-list overflow {int(flags)} in a finite difference")
-        return v, flags
+        v, aux = loss(th)
+        if int(aux["flags"]):
+            raise RuntimeError(f"table overflow {int(aux['flags'])} in a finite difference")
+        return v, aux
 
     steps = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
     out = {
@@ -196,6 +218,10 @@ def cmd_fit(a) -> int:
             raise UsageError(f"cannot fit {k!r}; choose from cs, eps, t0")
     if a.iterations < 0:
         raise UsageError(f"--iterations must be >= 0, not {a.iterations}")
+    if a.members < 1:
+        raise UsageError(f"--members must be at least 1, not {a.members}")
+    if a.smooth > 0 and "cs" not in names:
+        raise UsageError("--smooth smooths the loss in C_S: add cs to --params")
     init = {"cs": a.init_cs, "eps": a.init_eps, "t0": a.init_t0}
     for k in names:
         lo, hi = BOUNDS[k]
@@ -209,7 +235,10 @@ def cmd_fit(a) -> int:
     sc0 = sc.with_params(**{k: v for k, v in init.items() if k in ("cs", "eps")})
 
     def show(rec):
-        parts = "  ".join(f"{k} {rec[k]:.5f} (grad {rec['grad_' + k]:+.3e})" for k in names)
+        parts = "  ".join(
+            f"{k} {rec[k]:.5f}" + (f" (grad {rec['grad_' + k]:+.3e})" if "grad_" + k in rec else "")
+            for k in names
+        )
         print(f"iter {rec['iteration']:3d}  loss {rec['loss']:.5e}  {parts}", flush=True)
 
     print(
@@ -223,6 +252,9 @@ def cmd_fit(a) -> int:
         theta0,
         iterations=a.iterations,
         learning_rate=a.learning_rate,
+        profile_t0=not a.joint_t0,
+        smooth=a.smooth,
+        members=a.members if a.smooth > 0 else 1,
         callback=show,
     )
     theta = {**{k: float(sc0.params._asdict()[k]) for k in ("cs", "eps")}, "t0": 0.0}
@@ -248,6 +280,9 @@ def cmd_fit(a) -> int:
             "rms_initial": rms0,
             "rms_final": rms1,
             "fitted": names,
+            "t0_profiled": "t0" in names and not a.joint_t0,
+            "smooth": a.smooth,
+            "members": a.members if a.smooth > 0 else 1,
             "data": pb.data.name,
             "nx": a.nx,
             "dim": a.dim,
@@ -312,14 +347,22 @@ def cmd_profile(a) -> int:
         values = [float(v) for v in a.values.split(",")]
     except ValueError:
         raise UsageError(f"--values must be comma-separated numbers: {a.values!r}") from None
-    pb = problem_from_args(a)
-    losses, grads = profile(pb, a.param, np.asarray(values))
-    print(f"{a.param:>8s}  {'loss':>12s}  {'dloss/d' + a.param:>14s}")
-    for v, l, g in zip(values, losses, grads, strict=True):
-        print(f"{v:8.4f}  {l:12.5e}  {g:+14.5e}")
+    if a.best_t0 and a.param == "t0":
+        raise UsageError("--best-t0 profiles t0 out; choose --param cs or eps")
+    pb = dataclasses.replace(problem_from_args(a), profile_t0=a.best_t0)
+    losses, grads, shifts = profile(pb, a.param, np.asarray(values))
+    print(f"{a.param:>8s}  {'loss':>12s}  {'dloss/d' + a.param:>14s}  {'t0 (ms)':>8s}")
+    for v, l, g, s in zip(values, losses, grads, shifts, strict=True):
+        print(f"{v:8.4f}  {l:12.5e}  {g:+14.5e}  {1e3 * s:8.2f}")
     _write_json(
         a.json,
-        {"param": a.param, "values": values, "loss": losses.tolist(), "grad": grads.tolist()},
+        {
+            "param": a.param,
+            "values": values,
+            "loss": losses.tolist(),
+            "grad": grads.tolist(),
+            "t0": shifts.tolist(),
+        },
     )
     if a.plot:
         import matplotlib

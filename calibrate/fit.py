@@ -5,15 +5,16 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from calibrate.loss import BOUNDS, Problem, adapt_scene, value_and_grad
+from calibrate.loss import BOUNDS, FIT_NAMES, Problem, adapt_scene, value_and_grad
 
-#: Typical size of each parameter: the optimiser works in units of these.
+#: Typical size of each optimised variable: the optimiser works in units of these.
 SCALES = {"cs": 0.05, "eps": 0.1, "t0": 0.02}
 
 
@@ -26,58 +27,108 @@ class FitResult:
     seconds: float
 
 
+def smoothing_nodes(members: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Hermite nodes and weights (summing to 1) for a standard normal variable:
+    sum_i w_i f(xi_i) approximates E[f(xi)], xi ~ N(0, 1), exactly for polynomials of
+    degree < 2 * members."""
+    xi, w = np.polynomial.hermite_e.hermegauss(members)
+    return xi, w / w.sum()
+
+
 def fit(
     problem: Problem,
     theta0: dict[str, float],
     *,
     iterations: int = 20,
     learning_rate: float = 0.3,
+    profile_t0: bool = True,
+    smooth: float = 0.0,
+    members: int = 1,
     callback: Callable[[dict], None] | None = None,
 ) -> FitResult:
     """Adam on theta / SCALES, projected into BOUNDS after every step.
 
-    Returns the best iterate seen (lowest loss), the losses and the full history.
+    theta0: starting values of the fitted names (cs, eps, t0). With ``profile_t0`` a
+    fitted t0 is not a gradient variable: every evaluation uses the best t0 for its
+    front history (loss.best_shift), so the optimiser walks in C_S (and eps) only.
+
+    With ``smooth`` > 0 the optimiser minimises the Gaussian-smoothed loss
+    E[L(C_S + smooth * xi)], xi ~ N(0, 1), and follows its gradient, estimated as the
+    Gauss-Hermite average of ``members`` reverse-mode gradients (an ensemble of runs
+    at nodes around C_S; C_S < 0 is reflected, the loss being even in C_S). This
+    averages out the fine-scale roughness of the loss in C_S, which otherwise sends
+    the local gradient in either direction (see the profile notebook).
+
+    Returns the best iterate seen (lowest, smoothed, loss), the losses and the full
+    history; each record holds loss, cs/eps/t0 and d loss / d name of the gradient
+    variables, and with an ensemble the member losses.
     """
     names = sorted(theta0)
     for k in names:
-        if k not in BOUNDS:
-            raise ValueError(f"cannot fit {k!r}; choose from {', '.join(BOUNDS)}")
+        if k not in FIT_NAMES:
+            raise ValueError(f"cannot fit {k!r}; choose from {', '.join(FIT_NAMES)}")
+    if members < 1:
+        raise ValueError(f"members must be at least 1, not {members}")
+    profiled = profile_t0 and "t0" in names
+    problem = dataclasses.replace(problem, profile_t0=profiled)
+    free = [k for k in names if not (k == "t0" and profiled)]
+    xi, wts = smoothing_nodes(members) if smooth > 0 else (np.zeros(1), np.ones(1))
+    if smooth > 0 and "cs" not in free:
+        raise ValueError("smoothing acts on C_S: fit cs")
     dtype = problem.scene.dtype
-    scale = {k: SCALES[k] for k in names}
-    u = {k: jnp.asarray(theta0[k] / scale[k], dtype) for k in names}
+    u = {k: jnp.asarray(theta0[k] / SCALES[k], dtype) for k in free}
     vg = value_and_grad(problem)
+
+    def evaluate(theta):
+        """(loss, gradients, t0, member losses), smoothed over the ensemble."""
+        nonlocal problem, vg
+        loss, grads, t0s, each = 0.0, {k: 0.0 for k in free}, [], []
+        for x, w in zip(xi, wts, strict=True):
+            th = dict(theta)
+            sign = 1.0
+            if "cs" in th:
+                c = float(th["cs"]) + smooth * x
+                sign = -1.0 if c < 0 else 1.0
+                th["cs"] = jnp.asarray(abs(c), dtype)
+            (val, aux), g = vg(th)
+            while (new := adapt_scene(problem.scene, aux["flags"])) is not None:
+                problem = dataclasses.replace(problem, scene=new)
+                vg = value_and_grad(problem)
+                (val, aux), g = vg(th)
+            each.append(float(val))
+            loss += w * float(val)
+            for k in free:
+                grads[k] += w * float(g[k]) * (sign if k == "cs" else 1.0)
+            t0s.append(float(aux["t0"]))
+        return loss, grads, float(np.dot(wts, t0s)), each
+
     opt = optax.adam(learning_rate)
     state = opt.init(u)
     history: list[dict] = []
     best = None
     t_start = time.perf_counter()
     for it in range(iterations + 1):
-        theta = {k: u[k] * scale[k] for k in names}
-        (loss, flags), g = vg(theta)
-        while (new := adapt_scene(problem.scene, flags)) is not None:
-            problem = dataclasses.replace(problem, scene=new)
-            vg = value_and_grad(problem)
-            (loss, flags), g = vg(theta)
-        loss = float(loss)
+        theta = {k: u[k] * SCALES[k] for k in free}
+        loss, grads, t0, each = evaluate(theta)
         if not np.isfinite(loss):
             raise FloatingPointError(f"loss is not finite at iteration {it}: theta {theta}")
-        rec = {
-            "iteration": it,
-            "loss": loss,
-            **{k: float(v) for k, v in theta.items()},
-            **{f"grad_{k}": float(g[k]) for k in names},
-        }
+        rec = {"iteration": it, "loss": loss, **{k: float(v) for k, v in theta.items()}}
+        if profiled:
+            rec["t0"] = t0
+        rec.update({f"grad_{k}": grads[k] for k in free})
+        if len(each) > 1:
+            rec["member_losses"] = each
         history.append(rec)
         if callback:
             callback(rec)
         if best is None or loss < best["loss"]:
             best = rec
-        if it == iterations:
+        if it == iterations or not free:
             break
-        gu = {k: g[k] * scale[k] for k in names}
+        gu = {k: jnp.asarray(grads[k] * SCALES[k], dtype) for k in free}
         upd, state = opt.update(gu, state, u)
         u = optax.apply_updates(u, upd)
-        u = {k: jnp.clip(u[k], BOUNDS[k][0] / scale[k], BOUNDS[k][1] / scale[k]) for k in names}
+        u = {k: jnp.clip(u[k], BOUNDS[k][0] / SCALES[k], BOUNDS[k][1] / SCALES[k]) for k in free}
     return FitResult(
         theta={k: best[k] for k in names},
         loss_initial=history[0]["loss"],
@@ -87,10 +138,19 @@ def fit(
     )
 
 
+class Profile(NamedTuple):
+    """A loss landscape: loss, d loss / d name and the t0 used (s), one per value."""
+
+    loss: np.ndarray
+    grad: np.ndarray
+    t0: np.ndarray
+
+
 def profile(problem: Problem, name: str, values, fixed: dict[str, float] | None = None):
     """Loss and d loss / d name at each value, in one vmapped, compiled call.
 
-    Returns (losses, gradients) as numpy arrays.
+    With ``problem.profile_t0`` each point uses its best t0 (the profiled loss);
+    otherwise t0 is ``fixed.get("t0", 0)``. Returns a Profile of numpy arrays.
     """
     from calibrate.loss import make_loss, run_adapting
 
@@ -102,10 +162,10 @@ def profile(problem: Problem, name: str, values, fixed: dict[str, float] | None 
 
         def one(v):
             theta = {**{k: jnp.asarray(x, dtype) for k, x in fixed.items()}, name: v}
-            (val, flags), g = jax.value_and_grad(loss, has_aux=True)(theta)
-            return (val, g[name]), flags
+            (val, aux), g = jax.value_and_grad(loss, has_aux=True)(theta)
+            return (val, g[name], aux["t0"]), aux["flags"]
 
         return jax.jit(jax.vmap(one))(jnp.asarray(values, dtype))
 
-    (vals, grads), _ = run_adapting(run, problem)
-    return np.asarray(vals), np.asarray(grads)
+    out, _ = run_adapting(run, problem)
+    return Profile(*(np.asarray(a) for a in out))

@@ -8,6 +8,18 @@ experiment (the simulation at t - t0 is compared with the data at t). Points who
 front is past Z_WINDOW (near the far wall) and, optionally, points before ``t_min``
 are left out. Gradients flow to C_S, eps and t0 through the whole rollout, which is
 rematerialised (jaxsph.integrate.rollout).
+
+[decision] When t0 is fitted it is *profiled out*: t0 only moves the times at which
+the stored front history is read, so for every C_S the best t0 is found exactly from
+that history (``best_shift``, no extra simulation) and the loss is the minimum over
+t0. The optimiser then walks in C_S (and eps) alone. Fitted jointly by gradient
+steps, C_S and t0 trade against each other along a shallow valley (a slower front,
+or a later start) and different starts stopped at different points of it. By the
+envelope theorem, the gradient of the profiled loss in C_S is the partial derivative
+at the best t0, which AD gives with t0 held fixed.
+
+C_S can also be passed as ``cs2`` = C_S^2: the eddy viscosity is linear in it, so the
+derivative is finite and non-zero at C_S = 0, where the one in C_S vanishes.
 """
 
 from __future__ import annotations
@@ -26,7 +38,13 @@ from jaxsph.scenes.base import Scene
 
 FIT_NAMES = ("cs", "eps", "t0")
 #: Physical bounds: the optimiser is projected back into them after every step.
-BOUNDS = {"cs": (0.0, 0.4), "eps": (0.0, 1.0), "t0": (-0.05, 0.05)}
+# [decision] t0 >= 0: removing the gate can only delay the experiment against the
+# simulation's instantaneous release; a negative t0 would let a front that is too slow
+# hide behind an experiment that started early.
+BOUNDS = {"cs": (0.0, 0.4), "eps": (0.0, 1.0), "t0": (0.0, 0.05)}
+BOUNDS["cs2"] = (0.0, BOUNDS["cs"][1] ** 2)
+#: Points of the t0 grid that best_shift searches before its parabolic refinement.
+SHIFT_GRID = 401
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +56,8 @@ class Problem:
     t_min: float = 0.0
     weights: tuple[float, ...] | None = None
     tau_dx: float = 0.5
-    max_shift: float = BOUNDS["t0"][1]
+    t0_range: tuple[float, float] = BOUNDS["t0"]
+    profile_t0: bool = False  # the loss uses the best t0 for the history (best_shift)
 
     @property
     def window(self) -> Dataset:
@@ -47,7 +66,7 @@ class Problem:
     @property
     def n_blocks(self) -> int:
         c = self.scene.config
-        t_end = float(self.window.t[-1]) + self.max_shift + 0.005
+        t_end = float(self.window.t[-1]) - min(self.t0_range[0], 0.0) + 0.005
         n = int(math.ceil(t_end / (c.dt * c.rebuild_every)))
         # Round up to inner * outer blocks with inner ~ sqrt(n): the rollout's two-level
         # checkpointing needs a divisor near sqrt(n) (a prime n would have none).
@@ -79,25 +98,51 @@ def loss_from_history(problem: Problem, t, x, t0):
     return jnp.sum(w * err**2) / jnp.sum(w)
 
 
+def best_shift(problem: Problem, t, x):
+    """The t0 in ``problem.t0_range`` (s) that minimises the loss for the front history
+    (t, x): a grid search refined by a parabola through the three best grid points.
+    The loss is piecewise quadratic in t0, so this is exact to well under the grid
+    step (0.125 ms for the default 50 ms range). No gradient flows through it."""
+    t, x = jax.lax.stop_gradient(t), jax.lax.stop_gradient(x)
+    grid = jnp.linspace(*problem.t0_range, SHIFT_GRID, dtype=x.dtype)
+    vals = jax.vmap(lambda s: loss_from_history(problem, t, x, s))(grid)
+    j = jnp.clip(jnp.argmin(vals), 1, SHIFT_GRID - 2)
+    lo, mid, hi = vals[j - 1], vals[j], vals[j + 1]
+    curv = lo - 2.0 * mid + hi
+    step = grid[1] - grid[0]
+    offset = jnp.where(curv > 0, 0.5 * (lo - hi) / jnp.where(curv > 0, curv, 1.0), 0.0)
+    return jnp.clip(grid[j] + step * jnp.clip(offset, -1.0, 1.0), grid[0], grid[-1])
+
+
 def make_loss(problem: Problem):
-    """loss(theta) -> (loss, flags), theta a dict of scalars: t0 and any Params fields
-    (cs, eps, alpha, nu, ...). Parameters not in theta keep the scene's values; t0
-    defaults to 0.
+    """loss(theta) -> (loss, aux), theta a dict of scalars: t0 and any Params fields
+    (cs, eps, alpha, nu, ...), or cs2 = C_S^2 in place of cs. Parameters not in theta
+    keep the scene's values; t0 defaults to 0, or to best_shift when
+    ``problem.profile_t0``. aux = {"flags": overflow bits, "t0": the t0 used}.
     """
 
     def loss(theta):
         params = problem.scene.params
-        upd = {k: v for k, v in theta.items() if k != "t0"}
+        upd = {k: v for k, v in theta.items() if k not in ("t0", "cs2")}
+        if "cs2" in theta:  # sqrt(cs2 + tiny)^2 = cs2 + tiny: linear, safe at 0
+            upd["cs"] = jnp.sqrt(theta["cs2"] + CS2_FLOOR)
         params = params._replace(**upd)
         t, x, flags = front_history(problem, params)
-        t0 = theta.get("t0", jnp.zeros((), x.dtype))
-        return loss_from_history(problem, t, x, t0), flags
+        if problem.profile_t0:
+            t0 = best_shift(problem, t, x)
+        else:
+            t0 = theta.get("t0", jnp.zeros((), x.dtype))
+        return loss_from_history(problem, t, x, t0), {"flags": flags, "t0": t0}
 
     return loss
 
 
+#: Added to C_S^2 before the square root when fitting in cs2 (C_S error < 1e-6).
+CS2_FLOOR = 1e-12
+
+
 def value_and_grad(problem: Problem):
-    """jit-compiled theta -> ((loss, flags), grads)."""
+    """jit-compiled theta -> ((loss, aux), grads)."""
     return jax.jit(jax.value_and_grad(make_loss(problem), has_aux=True))
 
 

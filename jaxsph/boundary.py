@@ -118,12 +118,14 @@ def extend(config: Config, state: State, walls, ghosts):
 def table_points(config: Config, state: State, walls):
     """What a table build needs: (points (P, d), active (P,) bool or None, ghosts (G,),
     flags). Ghost slots are filled from ``state`` (ghost_parents); slots beyond an
-    image's near particles are inactive, to be kept out of the cell list."""
+    image's near particles are inactive, to be kept out of the cell list, and so are
+    the wall particles, which have a table of their own (neighbors.build_wall_table)."""
     ghosts, valid, flags = ghost_parents(config, state.position)
     points, _, _ = extend(config, state, walls, ghosts)
     active = None
-    if config.n_ghost:
-        active = jnp.concatenate([jnp.ones(config.n_fluid + config.n_wall, bool), valid])
+    if config.n_ghost or config.n_wall:
+        parts = [jnp.ones(config.n_fluid, bool), jnp.zeros(config.n_wall, bool), valid]
+        active = jnp.concatenate(parts)
     return points, active, ghosts, flags
 
 

@@ -20,7 +20,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.integrate import rollout
-from jaxsph.neighbors import CELL_OVERFLOW, GHOST_OVERFLOW, NEIGHBOR_OVERFLOW
+from jaxsph.neighbors import (
+    CELL_OVERFLOW,
+    GHOST_OVERFLOW,
+    NEIGHBOR_OVERFLOW,
+    WALL_NEIGHBOR_OVERFLOW,
+    WALL_ROWS_OVERFLOW,
+)
 from jaxsph.physics import pressure
 from jaxsph.scenes.base import Scene
 from jaxsph.state import Config, State
@@ -76,6 +82,13 @@ def _grow(config: Config, flags: int) -> tuple[Config, str]:
     if flags & NEIGHBOR_OVERFLOW:
         new = config.replace(k_cap=int(math.ceil(config.k_cap * 1.3)) + 1)
         return new, f"neighbour capacity {config.k_cap} -> {new.k_cap}"
+    if flags & WALL_ROWS_OVERFLOW:
+        rows = min(config.n_fluid, int(math.ceil(config.wall_rows * 1.5)) + 1)
+        new = config.replace(wall_rows=rows)
+        return new, f"wall-table rows {config.wall_rows} -> {rows}"
+    if flags & WALL_NEIGHBOR_OVERFLOW:
+        new = config.replace(kw_cap=int(math.ceil(config.kw_cap * 1.3)) + 1)
+        return new, f"wall-neighbour capacity {config.kw_cap} -> {new.kw_cap}"
     if flags & GHOST_OVERFLOW:
         caps = tuple(min(config.n_fluid, int(math.ceil(c * 1.5)) + 1) for c in config.ghost_caps)
         new = config.replace(ghost_caps=caps)

@@ -19,7 +19,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from jaxsph import boundary
-from jaxsph.neighbors import SKIN_EXCEEDED, Table, build_table
+from jaxsph.neighbors import SKIN_EXCEEDED, Table, build_table, build_wall_table
 from jaxsph.physics import rates
 from jaxsph.state import Config, Params, State
 
@@ -67,19 +67,33 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table) -
 def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=None) -> Table:
     """Neighbour table of fluid particles query_start ... (all by default) among all
     points, with cutoff 2h + skin. ``state`` holds every fluid particle."""
-    points, active, ghosts, ghost_flags = boundary.table_points(config, state, walls)
+    n_query = config.n_fluid if n_query is None else n_query
+    points, active, ghosts, flags = boundary.table_points(config, state, walls)
     table = build_table(
         points,
-        config.n_fluid if n_query is None else n_query,
+        n_query,
         grid=config.grid,
         r_cut=config.r_list,
         cell_cap=config.cell_cap,
         k_cap=config.k_cap,
-        wall_range=(config.n_fluid, config.n_fluid + config.n_wall),
         query_start=query_start,
         active=active,
     )
-    return table._replace(ghosts=ghosts, flags=table.flags | ghost_flags)
+    table = table._replace(ghosts=ghosts, flags=table.flags | flags)
+    if not config.n_wall:
+        return table
+    rows, index, mask, flags = build_wall_table(
+        jax.lax.dynamic_slice_in_dim(state.position, query_start, n_query),
+        walls,
+        grid=config.grid,
+        r_cut=config.r_list,
+        cell_cap=config.wall_cell_cap,
+        rows_cap=config.wall_rows,
+        k_cap=config.kw_cap,
+    )
+    return table._replace(
+        wall_rows=rows, wall_index=index, wall_mask=mask, flags=table.flags | flags
+    )
 
 
 def block(config: Config, params: Params, state: State, walls, remat: bool = True):

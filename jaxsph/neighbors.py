@@ -8,6 +8,12 @@ truncated); the host then grows the capacity and re-runs (see driver.py).
 The table is built with the cutoff ``r_list = 2h + skin`` and reused for
 ``rebuild_every`` steps; integrate.py checks that no particle moved more than
 skin / 2 since the build, so no pair inside 2h can be missing.
+
+Wall particles are not in the main table. They sit at dx / wall_beta along the tank
+faces, so a row next to a wall has up to twice the partners of one in the bulk, and a
+dense (N, K) table padded for the worst row costs every row that much. Instead
+``build_wall_table`` lists, for the rows whose 3^d cells hold any wall particle (a
+fixed number of row slots), their wall partners in a second, narrow table.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ CELL_OVERFLOW = 1
 NEIGHBOR_OVERFLOW = 2
 SKIN_EXCEEDED = 4
 GHOST_OVERFLOW = 8
+WALL_ROWS_OVERFLOW = 16
+WALL_NEIGHBOR_OVERFLOW = 32
 
 
 class Table(NamedTuple):
@@ -34,17 +42,21 @@ class Table(NamedTuple):
     index: (Nq, K) int32 indices into the point array; padding entries repeat the
         query's own index. mask: (Nq, K) bool, True for real neighbours.
     count: (Nq,) neighbours found before truncation. flags: int32 overflow bitmask.
-    wall: (Nq, K) bool, True where the partner is a wall particle (index in
-    [wall_lo, wall_hi)). ghosts: (G,) the fluid parent of each ghost slot
-    (boundary.ghost_parents), fixed with the table; empty without mirror planes.
+    ghosts: (G,) the fluid parent of each ghost slot (boundary.ghost_parents), fixed
+    with the table; empty without mirror planes.
+    wall_rows: (R,) query rows that may have wall partners (padding slots repeat a row
+    and have no partners); wall_index (R, Kw): indices into the wall array;
+    wall_mask (R, Kw): True for real wall partners (see build_wall_table).
     """
 
     index: jax.Array
     mask: jax.Array
-    wall: jax.Array
     count: jax.Array
     flags: jax.Array
     ghosts: jax.Array
+    wall_rows: jax.Array
+    wall_index: jax.Array
+    wall_mask: jax.Array
 
 
 def make_grid(lo, hi, cell: float) -> Grid:
@@ -76,6 +88,61 @@ def _ravel(c, shape):
     return flat
 
 
+class _Cells(NamedTuple):
+    order: jax.Array  # point indices sorted by cell
+    starts: jax.Array  # (n_cells,) first slot of each cell in ``order``
+    counts: jax.Array  # (n_cells,) points per cell
+
+
+def _bin(points, grid: Grid, active=None) -> _Cells:
+    """Sort points into cells; inactive points go to a spare cell past the last one."""
+    cid = _ravel(cell_coords(points, grid), grid.shape)
+    if active is not None:
+        cid = jnp.where(active, cid, grid.n_cells)
+    counts = jnp.zeros(grid.n_cells + 1, jnp.int32).at[cid].add(1)[: grid.n_cells]
+    return _Cells(jnp.argsort(cid), jnp.cumsum(counts) - counts, counts)
+
+
+def _around(q_points, grid: Grid):
+    """Flat ids (Nq, 3^d) of the cells around each query point, and which are inside."""
+    dim = q_points.shape[1]
+    offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=dim)), dtype=jnp.int32)
+    qc = cell_coords(q_points, grid)[:, None, :] + offsets[None]
+    shape = jnp.asarray(grid.shape)
+    inside = jnp.all((qc >= 0) & (qc < shape), axis=-1)
+    return _ravel(jnp.clip(qc, 0, shape - 1), grid.shape), inside
+
+
+def _candidates(cells: _Cells, qcid, inside, cap: int):
+    """Point indices (Nq, 3^d * cap) in the cells ``qcid`` and which slots are filled."""
+    slot = jnp.arange(cap, dtype=jnp.int32)
+    pos = cells.starts[qcid][..., None] + slot
+    ok = inside[..., None] & (slot < cells.counts[qcid][..., None])
+    n = cells.order.shape[0]
+    cand = cells.order[jnp.clip(pos, 0, n - 1)].reshape(qcid.shape[0], -1).astype(jnp.int32)
+    return cand, ok.reshape(qcid.shape[0], -1)
+
+
+def _compact(cand, ok, k_cap: int, fill):
+    """The accepted candidates of each row in its first k_cap columns: (index, mask,
+    count before truncation). Empty columns hold ``fill`` (Nq,); the rest go to a
+    discard column k_cap that is dropped."""
+    n = cand.shape[0]
+    rows = jnp.arange(n, dtype=jnp.int32)
+    count = jnp.sum(ok, axis=1, dtype=jnp.int32)
+    col = jnp.cumsum(ok, axis=1) - 1
+    col = jnp.where(ok & (col < k_cap), col, k_cap)
+    index = jnp.broadcast_to(fill[:, None], (n, k_cap + 1)).astype(jnp.int32)
+    index = index.at[rows[:, None], col].set(cand)[:, :k_cap]
+    mask = jnp.arange(k_cap)[None, :] < jnp.minimum(count, k_cap)[:, None]
+    return index, mask, count
+
+
+def _within(q, p, r_cut: float):
+    d = q[:, None, :] - p
+    return jnp.sum(d * d, axis=-1) < r_cut * r_cut
+
+
 def build_table(
     points,
     n_query: int,
@@ -84,7 +151,6 @@ def build_table(
     r_cut: float,
     cell_cap: int,
     k_cap: int,
-    wall_range: tuple[int, int] = (0, 0),
     query_start=0,
     active=None,
 ) -> Table:
@@ -93,50 +159,55 @@ def build_table(
 
     points: (P, d) positions in m. query_start may be traced (a shard's offset).
     active: optional (P,) bool; inactive points are left out of every cell (and so of
-    every neighbour set). The returned ``ghosts`` field is empty; callers fill it.
-    Candidates come from the 3^d cells around each query; they are filtered by distance
-    here, once per rebuild, so the force loops only see the (Nq, k_cap) table.
+    every neighbour set). The returned ``ghosts`` and wall fields are empty; callers
+    fill them. Candidates come from the 3^d cells around each query; they are filtered
+    by distance here, once per rebuild, so the force loops only see the (Nq, k_cap)
+    table.
     """
-    dim = points.shape[1]
-    n_points = points.shape[0]
-    coords = cell_coords(points, grid)
-    cid = _ravel(coords, grid.shape)
-    if active is not None:  # inactive points go to a spare cell past the last one
-        cid = jnp.where(active, cid, grid.n_cells)
-    order = jnp.argsort(cid)
-    counts = jnp.zeros(grid.n_cells + 1, jnp.int32).at[cid].add(1)[: grid.n_cells]
-    starts = jnp.cumsum(counts) - counts
-    flags = jnp.where(jnp.max(counts) > cell_cap, CELL_OVERFLOW, 0)
-
-    offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=dim)), dtype=jnp.int32)
-    q_coords = jax.lax.dynamic_slice_in_dim(coords, query_start, n_query)
+    cells = _bin(points, grid, active)
+    flags = jnp.where(jnp.max(cells.counts) > cell_cap, CELL_OVERFLOW, 0)
     q_points = jax.lax.dynamic_slice_in_dim(points, query_start, n_query)
-    qc = q_coords[:, None, :] + offsets[None]  # (Nq, 3^d, d)
-    inside = jnp.all((qc >= 0) & (qc < jnp.asarray(grid.shape)), axis=-1)
-    qcid = _ravel(jnp.clip(qc, 0, jnp.asarray(grid.shape) - 1), grid.shape)
-    slot = jnp.arange(cell_cap, dtype=jnp.int32)
-    pos = starts[qcid][..., None] + slot  # (Nq, 3^d, cap)
-    ok = inside[..., None] & (slot < counts[qcid][..., None])
-    cand = order[jnp.clip(pos, 0, n_points - 1)].reshape(n_query, -1).astype(jnp.int32)
-    ok = ok.reshape(n_query, -1)
-
-    rows = jnp.arange(n_query, dtype=jnp.int32)
-    ids = rows + query_start
-    d = q_points[:, None, :] - points[cand]
-    ok &= (jnp.sum(d * d, axis=-1) < r_cut * r_cut) & (cand != ids[:, None])
-
-    count = jnp.sum(ok, axis=1, dtype=jnp.int32)
+    qcid, inside = _around(q_points, grid)
+    cand, ok = _candidates(cells, qcid, inside, cell_cap)
+    ids = jnp.arange(n_query, dtype=jnp.int32) + query_start
+    ok &= _within(q_points, points[cand], r_cut) & (cand != ids[:, None])
+    index, mask, count = _compact(cand, ok, k_cap, ids)
     flags |= jnp.where(jnp.max(count) > k_cap, NEIGHBOR_OVERFLOW, 0)
-    # Compact the accepted candidates into the first k_cap columns; the rest go to a
-    # discard column k_cap that is dropped.
-    col = jnp.cumsum(ok, axis=1) - 1
-    col = jnp.where(ok & (col < k_cap), col, k_cap)
-    index = jnp.broadcast_to(ids[:, None], (n_query, k_cap + 1)).astype(jnp.int32)
-    index = index.at[rows[:, None], col].set(cand)[:, :k_cap]
-    mask = jnp.arange(k_cap)[None, :] < jnp.minimum(count, k_cap)[:, None]
-    wall = mask & (index >= wall_range[0]) & (index < wall_range[1])
-    return Table(index=index, mask=mask, wall=wall, count=count,
-                 flags=flags.astype(jnp.int32), ghosts=jnp.zeros(0, jnp.int32))  # fmt: skip
+    empty = jnp.zeros((0,), jnp.int32)
+    return Table(index=index, mask=mask, count=count, flags=flags.astype(jnp.int32),
+                 ghosts=empty, wall_rows=empty, wall_index=jnp.zeros((0, 1), jnp.int32),
+                 wall_mask=jnp.zeros((0, 1), bool))  # fmt: skip
+
+
+def build_wall_table(q_points, walls, *, grid: Grid, r_cut: float, cell_cap: int,
+                     rows_cap: int, k_cap: int):  # fmt: skip
+    """Wall partners within ``r_cut`` of the query points: (rows (R,), index (R, k_cap)
+    into ``walls``, mask (R, k_cap), flags).
+
+    A query is a candidate row when it lies within r_cut of the bounding box of the
+    wall particles of one of the 3^d cells around it (a bound that is tight along a
+    face, so few rows without partners take a slot); the first ``rows_cap``
+    candidates get a row (WALL_ROWS_OVERFLOW if there are more), each with at most
+    ``k_cap`` partners (WALL_NEIGHBOR_OVERFLOW). The slots left over hold rows with no
+    wall nearby and an empty mask. cell_cap bounds the wall particles per cell
+    (CELL_OVERFLOW; walls do not move, so the scene sizes it exactly).
+    """
+    n_query = q_points.shape[0]
+    cells = _bin(walls, grid)
+    flags = jnp.where(jnp.max(cells.counts) > cell_cap, CELL_OVERFLOW, 0)
+    qcid, inside = _around(q_points, grid)
+    near = _near_walls(q_points, walls, grid, qcid, inside, r_cut)
+    if rows_cap >= n_query:
+        rows = jnp.arange(n_query, dtype=jnp.int32)
+        rows_cap = n_query
+    else:
+        rows = jnp.argsort(~near, stable=True)[:rows_cap].astype(jnp.int32)
+        flags |= jnp.where(jnp.sum(near) > rows_cap, WALL_ROWS_OVERFLOW, 0)
+    cand, ok = _candidates(cells, qcid[rows], inside[rows], cell_cap)
+    ok &= _within(q_points[rows], walls[cand], r_cut) & near[rows][:, None]
+    index, mask, count = _compact(cand, ok, k_cap, jnp.zeros(rows_cap, jnp.int32))
+    flags |= jnp.where(jnp.max(count) > k_cap, WALL_NEIGHBOR_OVERFLOW, 0)
+    return rows, index, mask, flags.astype(jnp.int32)
 
 
 def brute_force(points, n_query: int, r_cut: float) -> list[set[int]]:
@@ -164,3 +235,37 @@ def suggest_capacity(points, n_query: int, *, grid: Grid, r_cut: float, margin: 
         d2 = np.sum((p[i : i + step, None, :] - p[None, :, :]) ** 2, axis=-1)
         k = max(k, int((d2 < r_cut * r_cut).sum(axis=1).max()) - 1)
     return int(np.ceil(cell_cap * margin)) + 2, int(np.ceil(k * margin)) + 2
+
+
+def _near_walls(q_points, walls, grid: Grid, qcid, inside, r_cut: float):
+    """(Nq,) bool: within r_cut of the box bounding some cell's wall particles."""
+    cid = _ravel(cell_coords(walls, grid), grid.shape)
+    big = jnp.finfo(walls.dtype).max
+    lo = jnp.full((grid.n_cells, walls.shape[1]), big, walls.dtype).at[cid].min(walls)
+    hi = jnp.full((grid.n_cells, walls.shape[1]), -big, walls.dtype).at[cid].max(walls)
+    x = q_points[:, None, :]
+    gap = jnp.maximum(jnp.maximum(lo[qcid] - x, x - hi[qcid]), 0.0)
+    gap = jnp.minimum(gap, 2.0 * r_cut)  # empty cells (lo = +big) stay finite
+    return jnp.any(inside & (jnp.sum(gap * gap, axis=-1) < r_cut * r_cut), axis=1)
+
+
+def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: float = 1.5):
+    """Host-side (cell_cap, rows_cap, k_cap) for build_wall_table: the exact wall
+    particles per cell (walls do not move), and the rows that may have wall partners
+    and the partners per row now, with a margin (rows: ``margin``, partners: 1.3)."""
+
+    def cells(p):
+        c = np.floor((np.asarray(p, float) - np.asarray(grid.lo)) / grid.cell).astype(int)
+        return np.clip(c, 0, np.asarray(grid.shape) - 1)
+
+    w = np.asarray(walls, float)
+    q = np.asarray(q_points, float)
+    cell_cap = int(np.bincount(np.ravel_multi_index(cells(w).T, grid.shape)).max())
+    k = 0
+    for i in range(0, q.shape[0], 256):
+        d2 = np.sum((q[i : i + 256, None, :] - w[None, :, :]) ** 2, axis=-1)
+        k = max(k, int((d2 < r_cut * r_cut).sum(axis=1).max()))
+    qj, wj = jnp.asarray(q), jnp.asarray(w)
+    near = _near_walls(qj, wj, grid, *_around(qj, grid), r_cut)  # the test the build uses
+    rows = min(q.shape[0], int(np.ceil(int(near.sum()) * margin)) + 8)
+    return cell_cap, rows, int(np.ceil(k * 1.3)) + 2

@@ -139,6 +139,9 @@ class Config:
     positive side; their images (boundary.py) supply the fluid missing beyond the plane.
     ghost_caps: the number of ghost slots per image (``images``).
     grid, cell_cap, k_cap, skin, rebuild_every: the neighbour list (see neighbors.py).
+    wall_cell_cap, wall_rows, kw_cap: the wall table (neighbors.build_wall_table):
+    wall particles per cell, rows that may have wall partners (per shard), and wall
+    partners per row.
     shards: number of devices the fluid rows are split over (1: no sharding).
     """
 
@@ -163,6 +166,9 @@ class Config:
     wall_reach: float | None = None
     planes: tuple[tuple[int, float, int], ...] = ()
     ghost_caps: tuple[int, ...] = ()
+    wall_cell_cap: int = 0
+    wall_rows: int = 0
+    kw_cap: int = 0
     shards: int = 1
 
     def __post_init__(self):

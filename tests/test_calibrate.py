@@ -27,6 +27,26 @@ def test_datasets_load_with_their_length_scale():
         data.load("nope")
 
 
+def test_best_shift_recovers_a_known_delay_and_minimises_the_loss():
+    from calibrate.loss import Problem, best_shift, loss_from_history
+    from jaxsph.scenes import dam_break
+
+    d = data.load("koshizuka-oka-1996")
+    pb = Problem(scene=dam_break(nx=4), data=d)
+    t = jnp.linspace(0.0, 0.4, 400)
+    for delay in (0.0, 0.0123, 0.0371):
+        # A front that runs `delay` s ahead of the data: the best t0 is that delay.
+        x = jnp.interp(t + delay, jnp.asarray(d.t), jnp.asarray(d.Z)) * d.L
+        t0 = float(best_shift(pb, t, x))
+        assert t0 == pytest.approx(delay, abs=2e-4)
+        grid = np.linspace(*pb.t0_range, 2001)
+        brute = min(float(loss_from_history(pb, t, x, s)) for s in grid)
+        assert float(loss_from_history(pb, t, x, t0)) <= brute + 1e-6
+    # A front behind the data would need t0 < 0, which the bounds exclude.
+    x = jnp.interp(t - 0.01, jnp.asarray(d.t), jnp.asarray(d.Z)) * d.L
+    assert float(best_shift(pb, t, x)) == pytest.approx(0.0, abs=1e-9)
+
+
 def test_gradcheck_ad_matches_finite_differences(tmp_path):
     out = tmp_path / "g.json"
     rc = calibrate_main(["gradcheck", "--nx", "6", "--dt", "2e-4", "--t-end", "0.1",

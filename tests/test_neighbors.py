@@ -10,10 +10,14 @@ from jaxsph.driver import simulate
 from jaxsph.neighbors import (
     CELL_OVERFLOW,
     NEIGHBOR_OVERFLOW,
+    WALL_NEIGHBOR_OVERFLOW,
+    WALL_ROWS_OVERFLOW,
     brute_force,
     build_table,
+    build_wall_table,
     make_grid,
     suggest_capacity,
+    suggest_wall_capacity,
 )
 from jaxsph.scenes import dam_break
 
@@ -56,11 +60,48 @@ def test_overflow_is_flagged():
     assert int(np.max(tab.count)) == 99  # the true count is reported, not the capped one
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_wall_table_equals_brute_force_and_flags_overflow(dim):
+    rng = np.random.default_rng(4 + dim)
+    q = rng.uniform(0, 1, (400, dim))
+    # Walls: the face x = 0 and the face y = 0, at half the spacing of the queries.
+    line = np.linspace(0, 1, 60)
+    walls = np.stack([np.zeros(60), line] + [np.full(60, 0.5)] * (dim - 2), 1)
+    bed = np.stack([line, np.zeros(60)] + [np.full(60, 0.5)] * (dim - 2), 1)
+    walls = np.concatenate([walls, bed])
+    r_cut = 0.09
+    grid = make_grid([-0.1] * dim, [1.1] * dim, r_cut)
+    wc, rows_cap, kw = suggest_wall_capacity(q, walls, grid=grid, r_cut=r_cut, margin=1.0)
+    rows, index, mask, flags = build_wall_table(
+        jnp.asarray(q), jnp.asarray(walls), grid=grid, r_cut=r_cut, cell_cap=wc,
+        rows_cap=rows_cap, k_cap=kw)  # fmt: skip
+    assert int(flags) == 0
+    rows, index, mask = (np.asarray(a) for a in (rows, index, mask))
+    d2 = np.sum((q[:, None, :] - walls[None]) ** 2, axis=-1)
+    want = {i: set(np.nonzero(d2[i] < r_cut**2)[0].tolist()) for i in range(len(q))}
+    got = {int(r): set(index[j][mask[j]].tolist()) for j, r in enumerate(rows)}
+    assert len(set(rows.tolist())) == len(rows)  # a row at most once
+    for i in range(len(q)):
+        assert got.get(i, set()) == want[i]
+    n_near = sum(1 for s in want.values() if s)
+    assert n_near < rows_cap < len(q) // 2  # the near test keeps far rows out
+    kw_args = dict(grid=grid, r_cut=r_cut, cell_cap=wc)
+    f = build_wall_table(jnp.asarray(q), jnp.asarray(walls), rows_cap=n_near // 2, k_cap=kw,
+                         **kw_args)[3]  # fmt: skip
+    assert int(f) & WALL_ROWS_OVERFLOW
+    f = build_wall_table(jnp.asarray(q), jnp.asarray(walls), rows_cap=rows_cap, k_cap=2,
+                         **kw_args)[3]  # fmt: skip
+    assert int(f) & WALL_NEIGHBOR_OVERFLOW
+
+
 def test_driver_grows_capacity_and_matches_a_roomy_run():
     scene = dam_break(nx=6, precision="float64", dt=2e-4)
     roomy = simulate(scene, t_end=0.02, save_every=0.01)
-    tight = dataclasses.replace(scene, config=scene.config.replace(k_cap=8, cell_cap=6))
-    res = simulate(tight, t_end=0.02, save_every=0.01)
+    c = scene.config
+    tight = c.replace(k_cap=8, cell_cap=6, wall_rows=c.wall_rows // 3, kw_cap=3)
+    res = simulate(dataclasses.replace(scene, config=tight), t_end=0.02, save_every=0.01)
     assert any("capacity" in m for m in res.log)
-    assert res.scene.config.k_cap > 8 and res.scene.config.cell_cap > 6
+    assert any("wall-table rows" in m for m in res.log)
+    new = res.scene.config
+    assert new.k_cap > 8 and new.cell_cap > 6 and new.kw_cap > 3 and new.wall_rows > tight.wall_rows
     np.testing.assert_allclose(res.state.position, roomy.state.position, atol=1e-12)

@@ -11,7 +11,7 @@ import numpy as np
 
 from jaxsph import boundary
 from jaxsph.integrate import stable_dt
-from jaxsph.neighbors import make_grid, suggest_capacity
+from jaxsph.neighbors import make_grid, suggest_capacity, suggest_wall_capacity
 from jaxsph.state import Config, Params, Physics, State, image_sets, make_params
 
 H_OVER_DX = 1.3  # [decision] PHYSICS.md: the paper does not give h / dx
@@ -166,12 +166,18 @@ def assemble(
         r_cut=proto.r_list,
         margin=capacity_margin,
     )
+    wall_caps = {}
+    if n_wall:
+        wc, rows, kw = suggest_wall_capacity(fluid, walls.reshape(-1, dim), grid=grid,
+                                             r_cut=proto.r_list)  # fmt: skip
+        wall_caps = dict(wall_cell_cap=wc, wall_rows=rows, kw_cap=kw)
     rebuild = max(1, min(50, int(0.5 * skin / (max(v_scale, 1e-12) * dt))))
     config = proto.replace(
         dt=float(dt),
         cell_cap=cell_cap,
         k_cap=k_cap,
         rebuild_every=rebuild,
+        **wall_caps,
     )
     return Scene(config=config, params=prm, state=state, walls=walls_j, meta=dict(meta or {}))
 
