@@ -83,7 +83,7 @@ def _grow(config: Config, flags: int) -> tuple[Config, str]:
         new = config.replace(k_cap=int(math.ceil(config.k_cap * 1.3)) + 1)
         return new, f"neighbour capacity {config.k_cap} -> {new.k_cap}"
     if flags & WALL_ROWS_OVERFLOW:
-        rows = min(config.n_fluid, int(math.ceil(config.wall_rows * 1.5)) + 1)
+        rows = min(config.n_fluid, 2 * config.wall_rows)  # grows as water spreads: x2
         new = config.replace(wall_rows=rows)
         return new, f"wall-table rows {config.wall_rows} -> {rows}"
     if flags & WALL_NEIGHBOR_OVERFLOW:

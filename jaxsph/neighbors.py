@@ -252,7 +252,8 @@ def _near_walls(q_points, walls, grid: Grid, qcid, inside, r_cut: float):
 def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: float = 1.5):
     """Host-side (cell_cap, rows_cap, k_cap) for build_wall_table: the exact wall
     particles per cell (walls do not move), and the rows that may have wall partners
-    and the partners per row now, with a margin (rows: ``margin``, partners: 1.3)."""
+    and the partners per row now, with a margin (rows: ``margin``, and at least a
+    quarter of the rows; partners: 1.3)."""
 
     def cells(p):
         c = np.floor((np.asarray(p, float) - np.asarray(grid.lo)) / grid.cell).astype(int)
@@ -267,5 +268,7 @@ def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: 
         k = max(k, int((d2 < r_cut * r_cut).sum(axis=1).max()))
     qj, wj = jnp.asarray(q), jnp.asarray(w)
     near = _near_walls(qj, wj, grid, *_around(qj, grid), r_cut)  # the test the build uses
-    rows = min(q.shape[0], int(np.ceil(int(near.sum()) * margin)) + 8)
+    # Water spreading along a face brings rows near it that are not near it now, and an
+    # overflow costs a re-run: at least a quarter of the rows get a slot.
+    rows = min(q.shape[0], max(int(np.ceil(int(near.sum()) * margin)) + 8, q.shape[0] // 4))
     return cell_cap, rows, int(np.ceil(k * 1.3)) + 2
