@@ -114,6 +114,10 @@ def best_shift(problem: Problem, t, x):
     return jnp.clip(grid[j] + step * jnp.clip(offset, -1.0, 1.0), grid[0], grid[-1])
 
 
+#: Added to C_S^2 before the square root when fitting in cs2 (C_S error < 1e-6).
+CS2_FLOOR = 1e-12
+
+
 def make_loss(problem: Problem):
     """loss(theta) -> (loss, aux), theta a dict of scalars: t0 and any Params fields
     (cs, eps, alpha, nu, ...), or cs2 = C_S^2 in place of cs. Parameters not in theta
@@ -135,10 +139,6 @@ def make_loss(problem: Problem):
         return loss_from_history(problem, t, x, t0), {"flags": flags, "t0": t0}
 
     return loss
-
-
-#: Added to C_S^2 before the square root when fitting in cs2 (C_S error < 1e-6).
-CS2_FLOOR = 1e-12
 
 
 def value_and_grad(problem: Problem):

@@ -12,8 +12,8 @@ skin / 2 since the build, so no pair inside 2h can be missing.
 Wall particles are not in the main table. They sit at dx / wall_beta along the tank
 faces, so a row next to a wall has up to twice the partners of one in the bulk, and a
 dense (N, K) table padded for the worst row costs every row that much. Instead
-``build_wall_table`` lists, for the rows whose 3^d cells hold any wall particle (a
-fixed number of row slots), their wall partners in a second, narrow table.
+``build_wall_table`` lists, for the rows within r_cut of the walls (a fixed number of
+row slots), their wall partners in a second, narrow table.
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ class Table(NamedTuple):
     count: (Nq,) neighbours found before truncation. flags: int32 overflow bitmask.
     ghosts: (G,) the fluid parent of each ghost slot (boundary.ghost_parents), fixed
     with the table; empty without mirror planes.
-    wall_rows: (R,) query rows that may have wall partners (padding slots repeat a row
-    and have no partners); wall_index (R, Kw): indices into the wall array;
+    wall_rows: (R,) query rows that may have wall partners (slots left over hold rows
+    with no wall nearby and an empty mask); wall_index (R, Kw): indices into the wall array;
     wall_mask (R, Kw): True for real wall partners (see build_wall_table).
     """
 
@@ -221,19 +221,26 @@ def brute_force(points, n_query: int, r_cut: float) -> list[set[int]]:
     return out
 
 
+def _host_cells(points, grid: Grid) -> np.ndarray:
+    """Integer cell coordinates (P, d) in numpy, clipped into the grid (as cell_coords)."""
+    c = np.floor((np.asarray(points, float) - np.asarray(grid.lo)) / grid.cell).astype(int)
+    return np.clip(c, 0, np.asarray(grid.shape) - 1)
+
+
+def _max_within(q, p, r_cut: float) -> int:
+    """The most points of ``p`` within r_cut of one point of ``q`` (numpy, in blocks)."""
+    k = 0
+    for i in range(0, q.shape[0], 256):
+        d2 = np.sum((q[i : i + 256, None, :] - p[None, :, :]) ** 2, axis=-1)
+        k = max(k, int((d2 < r_cut * r_cut).sum(axis=1).max()))
+    return k
+
+
 def suggest_capacity(points, n_query: int, *, grid: Grid, r_cut: float, margin: float = 1.5):
     """Host-side choice of (cell_cap, k_cap) from a configuration, with a margin."""
     p = np.asarray(points, dtype=float)
-    c = np.clip(
-        np.floor((p - np.asarray(grid.lo)) / grid.cell).astype(int), 0, np.asarray(grid.shape) - 1
-    )
-    flat = np.ravel_multi_index(c.T, grid.shape)
-    cell_cap = int(np.bincount(flat).max())
-    k = 0
-    step = 256
-    for i in range(0, n_query, step):
-        d2 = np.sum((p[i : i + step, None, :] - p[None, :, :]) ** 2, axis=-1)
-        k = max(k, int((d2 < r_cut * r_cut).sum(axis=1).max()) - 1)
+    cell_cap = int(np.bincount(np.ravel_multi_index(_host_cells(p, grid).T, grid.shape)).max())
+    k = _max_within(p[:n_query], p, r_cut) - 1  # not counting the point itself
     return int(np.ceil(cell_cap * margin)) + 2, int(np.ceil(k * margin)) + 2
 
 
@@ -254,18 +261,10 @@ def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: 
     particles per cell (walls do not move), and the rows that may have wall partners
     and the partners per row now, with a margin (rows: ``margin``, and at least a
     quarter of the rows; partners: 1.3)."""
-
-    def cells(p):
-        c = np.floor((np.asarray(p, float) - np.asarray(grid.lo)) / grid.cell).astype(int)
-        return np.clip(c, 0, np.asarray(grid.shape) - 1)
-
     w = np.asarray(walls, float)
     q = np.asarray(q_points, float)
-    cell_cap = int(np.bincount(np.ravel_multi_index(cells(w).T, grid.shape)).max())
-    k = 0
-    for i in range(0, q.shape[0], 256):
-        d2 = np.sum((q[i : i + 256, None, :] - w[None, :, :]) ** 2, axis=-1)
-        k = max(k, int((d2 < r_cut * r_cut).sum(axis=1).max()))
+    cell_cap = int(np.bincount(np.ravel_multi_index(_host_cells(w, grid).T, grid.shape)).max())
+    k = _max_within(q, w, r_cut)
     qj, wj = jnp.asarray(q), jnp.asarray(w)
     near = _near_walls(qj, wj, grid, *_around(qj, grid), r_cut)  # the test the build uses
     # Water spreading along a face brings rows near it that are not near it now, and an

@@ -79,7 +79,7 @@ def eddy_viscosity(config: Config, params: Params, grad_v):
     return (params.cs * params.delta_h * config.h) ** 2 * strain_rate_norm(grad_v)
 
 
-def _viscous(config: Config, params: Params, pairs: Pairs, v_ab, vr, rho_a, rho_b, nu_ab):
+def _viscous(config: Config, params: Params, pairs: Pairs, vr, rho_a, rho_b, nu_ab):
     """Viscous pair coefficients (of grad W, of v_ab), (N, K) each, or None where a term
     is off: the physical/eddy viscosity nu_ab (eq. 20's PI form or Morris) and the
     artificial viscosity, on the pairs that ``physics.visc_pairs`` selects."""
@@ -131,7 +131,7 @@ def wall_acceleration(config: Config, params: Params, x_a, v_a, rho_a, nu_t_a, w
         vr = jnp.sum(v_ab * pairs.r_ab, axis=-1)
         nu_ab = params.nu if nu_t_a is None else params.nu + nu_t_a[:, None]
         rho_w = jnp.full_like(pairs.r2, config.rho0)
-        c_grad, c_vel = _viscous(config, params, pairs, v_ab, vr, rho_a, rho_w, nu_ab)
+        c_grad, c_vel = _viscous(config, params, pairs, vr, rho_a, rho_w, nu_ab)
     return _pair_sum(pairs, v_ab, c_grad, c_vel, c_wall)
 
 
@@ -184,7 +184,7 @@ def rates(
             )
             nu_t_b = boundary.extend_scalar(config, nu_t_all, table.ghosts)[table.index]
             nu_ab = nu_ab + 0.5 * (nu_t[:, None] + nu_t_b)
-        c_visc, c_vel = _viscous(config, params, pairs, v_ab, vr, rho_a, rho_b, nu_ab)
+        c_visc, c_vel = _viscous(config, params, pairs, vr, rho_a, rho_b, nu_ab)
         if c_visc is not None:
             c_grad = c_grad + c_visc
 
