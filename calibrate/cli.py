@@ -56,6 +56,12 @@ def build_parser():
     f.add_argument("--iterations", type=int, default=15)
     f.add_argument("--learning-rate", type=_positive("learning-rate"), default=0.3)
     f.add_argument(
+        "--decay",
+        type=_positive("decay"),
+        default=0.1,
+        help="final step size as a fraction of --learning-rate (cosine decay; 1 = fixed)",
+    )
+    f.add_argument(
         "--joint-t0",
         action="store_true",
         help="take gradient steps in t0 too, instead of using the best t0 for each C_S",
@@ -220,6 +226,8 @@ def cmd_fit(a) -> int:
         raise UsageError(f"--iterations must be >= 0, not {a.iterations}")
     if a.members < 1:
         raise UsageError(f"--members must be at least 1, not {a.members}")
+    if a.decay > 1:
+        raise UsageError(f"--decay must be at most 1, not {a.decay}")
     if a.smooth > 0 and "cs" not in names:
         raise UsageError("--smooth smooths the loss in C_S: add cs to --params")
     init = {"cs": a.init_cs, "eps": a.init_eps, "t0": a.init_t0}
@@ -239,7 +247,11 @@ def cmd_fit(a) -> int:
             f"{k} {rec[k]:.5f}" + (f" (grad {rec['grad_' + k]:+.3e})" if "grad_" + k in rec else "")
             for k in names
         )
-        print(f"iter {rec['iteration']:3d}  loss {rec['loss']:.5e}  {parts}", flush=True)
+        print(
+            f"iter {rec['iteration']:3d}  loss {rec['loss']:.5e}  {parts}"
+            f"  lr {rec['learning_rate']:.3g}",
+            flush=True,
+        )
 
     print(
         f"fitting {', '.join(names)} to {pb.data.name} (L = {pb.data.L} m): "
@@ -252,6 +264,7 @@ def cmd_fit(a) -> int:
         theta0,
         iterations=a.iterations,
         learning_rate=a.learning_rate,
+        decay=a.decay,
         profile_t0=not a.joint_t0,
         smooth=a.smooth,
         members=a.members if a.smooth > 0 else 1,
@@ -281,6 +294,8 @@ def cmd_fit(a) -> int:
             "rms_final": rms1,
             "fitted": names,
             "t0_profiled": "t0" in names and not a.joint_t0,
+            "learning_rate": a.learning_rate,
+            "decay": a.decay,
             "smooth": a.smooth,
             "members": a.members if a.smooth > 0 else 1,
             "data": pb.data.name,

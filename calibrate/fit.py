@@ -41,12 +41,17 @@ def fit(
     *,
     iterations: int = 20,
     learning_rate: float = 0.3,
+    decay: float = 0.1,
     profile_t0: bool = True,
     smooth: float = 0.0,
     members: int = 1,
     callback: Callable[[dict], None] | None = None,
 ) -> FitResult:
     """Adam on theta / SCALES, projected into BOUNDS after every step.
+
+    The step size follows a cosine from ``learning_rate`` down to ``decay`` times it
+    at the last iteration (``decay`` = 1: a fixed rate). On the rough C_S landscape a
+    fixed rate keeps Adam walking once it is in the basin; the decay makes it settle.
 
     theta0: starting values of the fitted names (cs, eps, t0). With ``profile_t0`` a
     fitted t0 is not a gradient variable: every evaluation uses the best t0 for its
@@ -69,6 +74,8 @@ def fit(
             raise ValueError(f"cannot fit {k!r}; choose from {', '.join(FIT_NAMES)}")
     if members < 1:
         raise ValueError(f"members must be at least 1, not {members}")
+    if not 0 < decay <= 1:
+        raise ValueError(f"decay must be in (0, 1], not {decay}")
     profiled = profile_t0 and "t0" in names
     problem = dataclasses.replace(problem, profile_t0=profiled)
     free = [k for k in names if not (k == "t0" and profiled)]
@@ -102,7 +109,8 @@ def fit(
             t0s.append(float(aux["t0"]))
         return loss, grads, float(np.dot(wts, t0s)), each
 
-    opt = optax.adam(learning_rate)
+    rate = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=decay)
+    opt = optax.adam(rate)
     state = opt.init(u)
     history: list[dict] = []
     best = None
@@ -113,6 +121,7 @@ def fit(
         if not np.isfinite(loss):
             raise FloatingPointError(f"loss is not finite at iteration {it}: theta {theta}")
         rec = {"iteration": it, "loss": loss, **{k: float(v) for k, v in theta.items()}}
+        rec["learning_rate"] = float(rate(it))
         if profiled:
             rec["t0"] = t0
         rec.update({f"grad_{k}": grads[k] for k in free})
