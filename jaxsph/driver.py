@@ -2,7 +2,8 @@
 
 It runs the compiled rollout chunk by chunk, and between chunks it
 * handles neighbour-list overflow (grow the capacity, recompile, re-run the chunk) and
-  a broken skin (halve the rebuild interval, re-run), saying so in the log;
+  a broken skin (halve the rebuild interval, re-run), saying so in the log; once the
+  fast phase has passed it tries the longer interval again (see ``simulate``);
 * stops with a message naming step, time, particle and quantity when a value is not
   finite or a particle has left the tank;
 * appends the front history and a frame to the HDF5 writer, if one is given.
@@ -24,6 +25,7 @@ from jaxsph.neighbors import (
     CELL_OVERFLOW,
     GHOST_OVERFLOW,
     NEIGHBOR_OVERFLOW,
+    SKIN_EXCEEDED,
     WALL_NEIGHBOR_OVERFLOW,
     WALL_ROWS_OVERFLOW,
 )
@@ -99,6 +101,11 @@ def _grow(config: Config, flags: int) -> tuple[Config, str]:
     return new, f"skin exceeded: rebuild every {config.rebuild_every} -> {new.rebuild_every} steps"
 
 
+#: After a skin event, chunks to run at the shorter rebuild interval before trying a
+#: longer one again; doubled after each failed try, so failed tries (each re-runs a
+#: chunk) stay a small fraction of the run.
+PATIENCE = 4
+
 #: Capacities may grow to this multiple of what water near rest density can put in a
 #: cell ((cell / dx)^d) or in a neighbourhood (the ball of radius r_list, in units of
 #: dx^d); beyond it particles are clumping and the run is unstable.
@@ -163,6 +170,11 @@ def simulate(
     writer: an io.Writer that receives the front and a frame every ``save_every``;
     keep_frames: also keep those frames in memory (RunResult.frames: dicts of t and
     fluid position, velocity, density as numpy arrays), for notebooks.
+
+    A skin event (a particle moved more than skin / 2 between rebuilds) halves the
+    rebuild interval and re-runs the chunk. Fast phases pass (the dam-break jet), so
+    after PATIENCE clean chunks the interval is doubled again, up to the scene's own;
+    a try that breaks the skin is re-run at the shorter interval and the wait doubles.
     """
     if not t_end > 0:
         raise ValueError(f"t_end must be positive, not {t_end}")
@@ -188,6 +200,7 @@ def simulate(
     else:
         chunk_steps -= chunk_steps % rebuild
     config = config.replace(rebuild_every=rebuild)
+    preferred, patience, calm = rebuild, PATIENCE, 0
     n_chunks = max(1, int(math.ceil(t_end / (chunk_steps * config.dt) - 1e-9)))
     walls = np.asarray(scene.walls)
 
@@ -234,6 +247,11 @@ def simulate(
     step = 0
     try:
         for _ in range(n_chunks):
+            trial = None  # the interval this chunk falls back to if a longer one fails
+            if config.rebuild_every < preferred and calm >= patience:
+                longer = _divisor(chunk_steps, min(preferred, 2 * config.rebuild_every))
+                if longer > config.rebuild_every:
+                    trial, config = config.rebuild_every, config.replace(rebuild_every=longer)
             while True:
                 fn = runner(config)
                 t0 = time.perf_counter()
@@ -243,6 +261,16 @@ def simulate(
                 flags = int(flags)
                 if flags == 0:
                     break
+                if trial is not None and flags == SKIN_EXCEEDED:
+                    say(
+                        f"step {step}: rebuild every {config.rebuild_every} steps still breaks "
+                        f"the skin; back to {trial} for {2 * patience} chunks"
+                    )
+                    config = config.replace(rebuild_every=trial)
+                    trial, patience, calm = None, 2 * patience, 0
+                    continue
+                if flags & SKIN_EXCEEDED:
+                    calm = 0
                 try:
                     config, what = adapt(config, flags)
                 except SimulationError as e:
@@ -252,6 +280,9 @@ def simulate(
                 # Keep whole blocks per chunk.
                 config = config.replace(rebuild_every=_divisor(chunk_steps, config.rebuild_every))
                 say(f"step {step}: {what}; re-running the chunk")
+            if trial is not None:
+                say(f"step {step}: rebuilding every {config.rebuild_every} steps again")
+            calm += 1
             n_blocks = chunk_steps // config.rebuild_every
             t_blocks = (step + config.rebuild_every * np.arange(1, n_blocks + 1)) * config.dt
             step += chunk_steps

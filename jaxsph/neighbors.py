@@ -260,7 +260,7 @@ def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: 
     """Host-side (cell_cap, rows_cap, k_cap) for build_wall_table: the exact wall
     particles per cell (walls do not move), and the rows that may have wall partners
     and the partners per row now, with a margin (rows: ``margin``, and at least a
-    quarter of the rows; partners: 1.3)."""
+    quarter of the rows in 2D, half in 3D; partners: 1.3)."""
     w = np.asarray(walls, float)
     q = np.asarray(q_points, float)
     cell_cap = int(np.bincount(np.ravel_multi_index(_host_cells(w, grid).T, grid.shape)).max())
@@ -268,6 +268,9 @@ def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: 
     qj, wj = jnp.asarray(q), jnp.asarray(w)
     near = _near_walls(qj, wj, grid, *_around(qj, grid), r_cut)  # the test the build uses
     # Water spreading along a face brings rows near it that are not near it now, and an
-    # overflow costs a re-run: at least a quarter of the rows get a slot.
-    rows = min(q.shape[0], max(int(np.ceil(int(near.sum()) * margin)) + 8, q.shape[0] // 4))
+    # overflow costs a re-run: at least a quarter of the rows get a slot in 2D. The 3D
+    # slab (4 particles across, the bed and end walls as wall particles) overflowed
+    # 1.5 x its rows at rest (0.32 n) within 0.3 s: half of them get a slot there.
+    floor = q.shape[0] // (4 if q.shape[1] == 2 else 2)
+    rows = min(q.shape[0], max(int(np.ceil(int(near.sum()) * margin)) + 8, floor))
     return cell_cap, rows, int(np.ceil(k * 1.3)) + 2

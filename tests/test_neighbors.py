@@ -105,3 +105,24 @@ def test_driver_grows_capacity_and_matches_a_roomy_run():
     new = res.scene.config
     assert new.k_cap > 8 and new.cell_cap > 6 and new.kw_cap > 3 and new.wall_rows > tight.wall_rows
     np.testing.assert_allclose(res.state.position, roomy.state.position, atol=1e-12)
+
+
+def test_skin_event_halves_the_interval_tries_it_again_and_stays_exact(monkeypatch):
+    """A table reused for 20 steps is broken by the dam-break jet: the chunk is re-run
+    at 10, the driver later tries 20 again (PATIENCE = 1 here) and re-runs that chunk
+    when it fails. The result must equal a run that rebuilds every step."""
+    import jaxsph.driver as driver
+
+    monkeypatch.setattr(driver, "PATIENCE", 1)
+    scene = dam_break(nx=6, precision="float64", dt=2e-4)
+
+    def run(every):
+        sc = dataclasses.replace(scene, config=scene.config.replace(rebuild_every=every))
+        return simulate(sc, t_end=0.24, save_every=0.004)
+
+    res, ref = run(20), run(1)
+    assert any("skin exceeded: rebuild every 20 -> 10" in m for m in res.log)
+    assert any("still breaks the skin" in m or "again" in m for m in res.log)
+    np.testing.assert_allclose(res.state.position, ref.state.position, atol=1e-10)
+    assert res.front_t[-1] == pytest.approx(ref.front_t[-1])
+    assert res.front_x[-1] == pytest.approx(ref.front_x[-1], abs=1e-10)
