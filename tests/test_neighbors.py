@@ -12,6 +12,8 @@ from jaxsph.neighbors import (
     NEIGHBOR_OVERFLOW,
     WALL_NEIGHBOR_OVERFLOW,
     WALL_ROWS_OVERFLOW,
+    _around,
+    _near_walls,
     brute_force,
     build_table,
     build_wall_table,
@@ -84,7 +86,11 @@ def test_wall_table_equals_brute_force_and_flags_overflow(dim):
     for i in range(len(q)):
         assert got.get(i, set()) == want[i]
     n_near = sum(1 for s in want.values() if s)
-    assert n_near < rows_cap < len(q) // 2  # the near test keeps far rows out
+    assert n_near <= rows_cap
+    # The near test (the one the build uses) keeps far rows out.
+    qj = jnp.asarray(q)
+    near = _near_walls(qj, jnp.asarray(walls), grid, *_around(qj, grid), r_cut)
+    assert n_near <= int(near.sum()) <= 1.2 * n_near
     kw_args = dict(grid=grid, r_cut=r_cut, cell_cap=wc)
     f = build_wall_table(jnp.asarray(q), jnp.asarray(walls), rows_cap=n_near // 2, k_cap=kw,
                          **kw_args)[3]  # fmt: skip
