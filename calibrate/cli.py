@@ -106,6 +106,11 @@ def build_parser():
         action="store_true",
         help="use the best t0 at each value (the loss with t0 profiled out), not t0 = 0",
     )
+    r.add_argument(
+        "--no-grad",
+        action="store_true",
+        help="forward runs only (the loss and t0, no gradient): about 4x cheaper",
+    )
     r.add_argument("--plot", default=None)
     return p
 
@@ -365,17 +370,18 @@ def cmd_profile(a) -> int:
     if a.best_t0 and a.param == "t0":
         raise UsageError("--best-t0 profiles t0 out; choose --param cs or eps")
     pb = dataclasses.replace(problem_from_args(a), profile_t0=a.best_t0)
-    losses, grads, shifts = profile(pb, a.param, np.asarray(values))
+    losses, grads, shifts = profile(pb, a.param, np.asarray(values), grad=not a.no_grad)
     print(f"{a.param:>8s}  {'loss':>12s}  {'dloss/d' + a.param:>14s}  {'t0 (ms)':>8s}")
     for v, l, g, s in zip(values, losses, grads, shifts, strict=True):
-        print(f"{v:8.4f}  {l:12.5e}  {g:+14.5e}  {1e3 * s:8.2f}")
+        print(f"{v:8.4f}  {l:12.5e}  {'-' if a.no_grad else f'{g:+.5e}':>14s}  {1e3 * s:8.2f}")
     _write_json(
         a.json,
         {
             "param": a.param,
             "values": values,
             "loss": losses.tolist(),
-            "grad": grads.tolist(),
+            "grad": None if a.no_grad else grads.tolist(),
+            "t0_profiled": a.best_t0,
             "t0": shifts.tolist(),
         },
     )
@@ -389,7 +395,8 @@ def cmd_profile(a) -> int:
         ax.plot(values, losses, "o-", label="loss")
         dv = 0.3 * (max(values) - min(values)) / max(len(values), 2)
         for v, l, g in zip(values, losses, grads, strict=True):
-            ax.plot([v - dv, v + dv], [l - g * dv, l + g * dv], "r-", lw=1)
+            if not a.no_grad:
+                ax.plot([v - dv, v + dv], [l - g * dv, l + g * dv], "r-", lw=1)
         ax.set_xlabel(a.param)
         ax.set_ylabel("loss (mean squared dZ)")
         ax.set_title("loss landscape; red: local gradient")

@@ -155,11 +155,20 @@ class Profile(NamedTuple):
     t0: np.ndarray
 
 
-def profile(problem: Problem, name: str, values, fixed: dict[str, float] | None = None):
+def profile(
+    problem: Problem,
+    name: str,
+    values,
+    fixed: dict[str, float] | None = None,
+    *,
+    grad: bool = True,
+):
     """Loss and d loss / d name at each value, in one vmapped, compiled call.
 
     With ``problem.profile_t0`` each point uses its best t0 (the profiled loss);
-    otherwise t0 is ``fixed.get("t0", 0)``. Returns a Profile of numpy arrays.
+    otherwise t0 is ``fixed.get("t0", 0)``. With ``grad=False`` only the forward runs
+    are made (about a quarter of the cost) and the gradients are NaN. Returns a
+    Profile of numpy arrays.
     """
     from calibrate.loss import make_loss, run_adapting
 
@@ -171,6 +180,9 @@ def profile(problem: Problem, name: str, values, fixed: dict[str, float] | None 
 
         def one(v):
             theta = {**{k: jnp.asarray(x, dtype) for k, x in fixed.items()}, name: v}
+            if not grad:
+                val, aux = loss(theta)
+                return (val, jnp.full_like(val, jnp.nan), aux["t0"]), aux["flags"]
             (val, aux), g = jax.value_and_grad(loss, has_aux=True)(theta)
             return (val, g[name], aux["t0"]), aux["flags"]
 

@@ -71,3 +71,16 @@ def test_synthetic_twin_recovers_cs(tmp_path):
 def test_fit_rejects_bad_input(capsys):
     assert calibrate_main(["fit", "--params", "cs,zeta"]) == 2
     assert "zeta" in capsys.readouterr().err
+
+
+def test_profile_forward_only_matches_the_profile_with_gradients(tmp_path):
+    base = ["profile", "--nx", "6", "--dt", "2e-4", "--values", "0.05,0.2", "--best-t0"]
+    runs = {}
+    for name, extra in {"grad": [], "forward": ["--no-grad"]}.items():
+        out = tmp_path / f"{name}.json"
+        assert calibrate_main(base + extra + ["--json", str(out)]) == 0
+        runs[name] = json.loads(out.read_text())
+    np.testing.assert_allclose(runs["forward"]["loss"], runs["grad"]["loss"], rtol=1e-9)
+    np.testing.assert_allclose(runs["forward"]["t0"], runs["grad"]["t0"], atol=1e-9)
+    assert runs["forward"]["grad"] is None and all(np.isfinite(runs["grad"]["grad"]))
+    assert all(0.0 <= t <= 0.05 for t in runs["grad"]["t0"])
