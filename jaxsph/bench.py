@@ -129,6 +129,9 @@ def run_row(spec: dict) -> dict:
         interactions_per_s=2 * c.n_fluid * within * steps / res.run_s,
         slots_per_s=2 * c.n_fluid * res.scene.config.k_cap * steps / res.run_s,
         front_rms_dz=rms, front_rms_dz_shifted=rms_s, best_shift_s=shift,
+        # What the driver changed on the way (capacity grown, rebuild interval halved or
+        # restored): each re-runs a chunk, and that time is in run_s.
+        reruns=sum("re-running" in m or "still breaks" in m for m in res.log), log=res.log,
     )  # fmt: skip
     limit = gather_limit(c.n_fluid, res.scene.config.k_cap, c.dim, sc.dtype)
     row["gather_limit_per_s"] = limit
@@ -190,7 +193,8 @@ COLUMNS = [
     ("dim", "{}"), ("nx", "{}"), ("model", "{}"), ("precision", "{}"), ("n_fluid", "{}"),
     ("t_end", "{}"), ("steps", "{}"), ("compile_s", "{:.1f}"), ("run_s", "{:.1f}"),
     ("particle_steps_per_s", "{:.3g}"), ("interactions_per_s", "{:.3g}"),
-    ("fraction_of_gather_limit", "{:.2f}"), ("peak_rss_mb", "{:.0f}"),
+    ("fraction_of_gather_limit", "{:.2f}"), ("rebuild_every", "{}"), ("reruns", "{}"),
+    ("peak_rss_mb", "{:.0f}"),
     ("front_rms_dz", "{:.3f}"), ("front_rms_dz_shifted", "{:.3f}"), ("grad_over_forward", "{:.2f}"),
 ]  # fmt: skip
 
