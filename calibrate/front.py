@@ -1,13 +1,22 @@
 """Differentiable surge-front measures.
 
 The raw front (largest fluid x) sends its whole gradient to one particle and changes
-owner discontinuously. ``soft_front`` replaces the maximum with a log-sum-exp at a
-temperature ``tau`` (m):
+owner discontinuously. ``soft_front`` replaces the maximum with the Boltzmann
+(softmax-weighted) mean at a temperature ``tau`` (m):
 
-    x_f = tau log sum_a exp(x_a / tau),
+    x_f = sum_a x_a exp(x_a / tau) / sum_a exp(x_a / tau),
 
-which is smooth, lies between the maximum and the maximum + tau log N, and tends to
-it as tau -> 0. Gradients spread over the few leading particles.
+which is smooth, spreads its gradient over the few leading particles, never exceeds
+the maximum and tends to it as tau -> 0.
+
+[decision] Not the log-sum-exp tau log sum_a exp(x_a / tau): that one lies above the
+maximum by up to tau log N, where N is the number of particles level with the
+leader. At the start the column's face holds 2 nx particles at the same x, so at
+tau = 0.5 dx it put the front 1.8 dx ahead (Z = 1.09 instead of 1.00 at nx = 20),
+and less once the tip has thinned: a bias that changes with time, which a fit can
+only absorb into a slower front (larger C_S or t0). The Boltzmann mean is exact for
+a level face; behind a lattice-like tip (columns dx apart) it lies
+dx e^(-dx/tau) / (1 - e^(-dx/tau)) below the maximum: 0.16 dx at tau = 0.5 dx.
 """
 
 from __future__ import annotations
@@ -19,9 +28,11 @@ from jaxsph.state import Config, State
 
 
 def soft_max(x, tau):
-    """tau log sum exp(x / tau), computed stably; tends to max(x) as tau -> 0."""
+    """Boltzmann mean sum x e^(x/tau) / sum e^(x/tau), computed stably: <= max(x),
+    equal to it when the leaders are level, and tending to it as tau -> 0."""
     m = jax.lax.stop_gradient(jnp.max(x))
-    return m + tau * jnp.log(jnp.sum(jnp.exp((x - m) / tau)))
+    w = jnp.exp((x - m) / tau)
+    return jnp.sum(w * x) / jnp.sum(w)
 
 
 def soft_front(config: Config, state: State, tau_dx: float = 0.5):

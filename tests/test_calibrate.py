@@ -11,11 +11,18 @@ from calibrate.cli import main as calibrate_main
 from calibrate.front import soft_max
 
 
-def test_soft_front_converges_to_the_hard_maximum():
+def test_soft_front_converges_to_the_hard_maximum_and_is_exact_for_a_level_face():
     x = jnp.asarray(np.random.default_rng(0).uniform(0, 1, 500))
-    errs = [float(soft_max(x, tau)) - float(jnp.max(x)) for tau in (1e-2, 1e-3, 1e-4)]
+    errs = [float(jnp.max(x)) - float(soft_max(x, tau)) for tau in (1e-2, 1e-3, 1e-4)]
     assert all(e >= 0 for e in errs)
-    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-3
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-4
+    # A column face: 40 particles level with the front and a lattice behind it. The
+    # log-sum-exp would put the front tau log 40 = 1.8 dx ahead; this stays within
+    # the lattice offset dx e^(-2) / (1 - e^(-2)) = 0.157 dx behind it.
+    dx, tau = 1.0, 0.5
+    face = jnp.asarray(np.repeat(-dx * np.arange(20.0), 40))
+    assert float(soft_max(face, tau)) == pytest.approx(-0.1565 * dx, abs=1e-3)
+    assert float(soft_max(jnp.zeros(40), tau)) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_datasets_load_with_their_length_scale():
