@@ -131,7 +131,7 @@ def run_row(spec: dict) -> dict:
         front_rms_dz=rms, front_rms_dz_shifted=rms_s, best_shift_s=shift,
         # What the driver changed on the way (capacity grown, rebuild interval halved or
         # restored): each re-runs a chunk, and that time is in run_s.
-        reruns=sum("re-running" in m or "still breaks" in m for m in res.log), log=res.log,
+        reruns=res.reruns, log=res.log,
     )  # fmt: skip
     limit = gather_limit(c.n_fluid, res.scene.config.k_cap, c.dim, sc.dtype)
     row["gather_limit_per_s"] = limit

@@ -59,6 +59,7 @@ class RunResult:
     run_s: float
     log: list[str]
     frames: list[dict] = dataclasses.field(default_factory=list)
+    reruns: int = 0  # chunks run again after an overflow or a failed longer interval
 
     @property
     def particle_steps_per_s(self) -> float:
@@ -238,6 +239,7 @@ def simulate(
         return compiled[key]
 
     timing = {"compile": 0.0, "run": 0.0}
+    reruns = 0
     state = scene.state
     front_t, front_x = [np.zeros(1)], [np.asarray([float(hard_front(config, state))])]
     if writer is not None:
@@ -261,6 +263,7 @@ def simulate(
                 flags = int(flags)
                 if flags == 0:
                     break
+                reruns += 1
                 if trial is not None and flags == SKIN_EXCEEDED:
                     say(
                         f"step {step}: rebuild every {config.rebuild_every} steps still breaks "
@@ -313,6 +316,7 @@ def simulate(
         run_s=timing["run"],
         log=messages,
         frames=kept,
+        reruns=reruns,
     )
 
 

@@ -256,7 +256,7 @@ def _near_walls(q_points, walls, grid: Grid, qcid, inside, r_cut: float):
     return jnp.any(inside & (jnp.sum(gap * gap, axis=-1) < r_cut * r_cut), axis=1)
 
 
-def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: float = 1.5):
+def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: float = 2.0):
     """Host-side (cell_cap, rows_cap, k_cap) for build_wall_table: the exact wall
     particles per cell (walls do not move), and the rows that may have wall partners
     and the partners per row now, with a margin (rows: ``margin``, and at least a
@@ -268,7 +268,9 @@ def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: 
     qj, wj = jnp.asarray(q), jnp.asarray(w)
     near = _near_walls(qj, wj, grid, *_around(qj, grid), r_cut)  # the test the build uses
     # Water spreading along a face brings rows near it that are not near it now, and an
-    # overflow costs a re-run: at least a quarter of the rows get a slot in 2D. The 3D
+    # overflow costs a re-run. In the 2D dam break (nx 10-40) the rows near a wall grew
+    # 1.7 x from rest to t = 0.3 s (bed, then far wall): hence margin 2, and at least a
+    # quarter of the rows get a slot in 2D. The 3D
     # slab (4 particles across, the bed and end walls as wall particles) overflowed
     # 1.5 x its rows at rest (0.32 n) within 0.3 s: half of them get a slot there.
     floor = q.shape[0] // (4 if q.shape[1] == 2 else 2)

@@ -110,6 +110,7 @@ def test_driver_grows_capacity_and_matches_a_roomy_run():
     assert any("wall-table rows" in m for m in res.log)
     new = res.scene.config
     assert new.k_cap > 8 and new.cell_cap > 6 and new.kw_cap > 3 and new.wall_rows > tight.wall_rows
+    assert res.reruns == sum("re-running" in m for m in res.log) >= 4 and roomy.reruns == 0
     np.testing.assert_allclose(res.state.position, roomy.state.position, atol=1e-12)
 
 
