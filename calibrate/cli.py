@@ -220,7 +220,7 @@ def cmd_gradcheck(a) -> int:
 def cmd_fit(a) -> int:
 
     from calibrate import data as expdata
-    from calibrate.fit import fit
+    from calibrate.fit import at_bounds, fit
     from calibrate.loss import BOUNDS, checked_front_history
 
     names = [s.strip() for s in a.params.split(",") if s.strip()]
@@ -287,6 +287,12 @@ def cmd_fit(a) -> int:
     rms1, h1 = rms(theta_fit)
     print("fitted: " + "  ".join(f"{k} {theta_fit[k]:.5f}" for k in ("cs", "eps", "t0")))
     print(f"front RMS dZ: before {rms0:.4f}  after {rms1:.4f}   ({res.seconds:.1f} s)")
+    pinned = at_bounds({k: theta_fit[k] for k in names})
+    for k, side in pinned.items():
+        print(
+            f"note: {k} ended on its {side} bound {BOUNDS[k][side == 'upper']}: the data want "
+            f"a value beyond [{BOUNDS[k][0]}, {BOUNDS[k][1]}], so this is the bound, not a fit"
+        )
     _write_json(
         a.json,
         {
@@ -298,6 +304,7 @@ def cmd_fit(a) -> int:
             "rms_initial": rms0,
             "rms_final": rms1,
             "fitted": names,
+            "at_bounds": pinned,
             "t0_profiled": "t0" in names and not a.joint_t0,
             "learning_rate": a.learning_rate,
             "decay": a.decay,

@@ -27,6 +27,22 @@ class FitResult:
     seconds: float
 
 
+def at_bounds(theta: dict, rtol: float = 1e-6) -> dict[str, str]:
+    """The parameters of ``theta`` that sit on a bound of BOUNDS: name -> 'lower'/'upper'.
+
+    A fit that ends there has not found a minimum inside the physical range: the data
+    want a value beyond it, and the number is the bound, not a calibration."""
+    out = {}
+    for k, v in theta.items():
+        lo, hi = BOUNDS[k]
+        tol = rtol * max(hi - lo, 1e-12)
+        if v <= lo + tol:
+            out[k] = "lower"
+        elif v >= hi - tol:
+            out[k] = "upper"
+    return out
+
+
 def smoothing_nodes(members: int) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Hermite nodes and weights (summing to 1) for a standard normal variable:
     sum_i w_i f(xi_i) approximates E[f(xi)], xi ~ N(0, 1), exactly for polynomials of

@@ -73,6 +73,16 @@ def test_synthetic_twin_recovers_cs(tmp_path):
     res = json.loads(out.read_text())
     assert res["cs"] == pytest.approx(0.2, rel=0.05)
     assert res["loss_final"] < res["loss_initial"]
+    assert res["at_bounds"] == {}  # an interior minimum is not reported as pinned
+
+
+def test_a_fit_on_a_bound_is_flagged():
+    from calibrate.fit import at_bounds
+    from calibrate.loss import BOUNDS
+
+    hi = BOUNDS["cs"][1]
+    assert at_bounds({"cs": hi, "t0": 0.0, "eps": 0.5}) == {"cs": "upper", "t0": "lower"}
+    assert at_bounds({"cs": 0.999 * hi, "t0": 1e-3}) == {}
 
 
 def test_fit_rejects_bad_input(capsys):
