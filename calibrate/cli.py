@@ -79,6 +79,13 @@ def build_parser():
         help="runs per iteration that estimate the smoothed gradient (with --smooth)",
     )
     f.add_argument(
+        "--estimator",
+        default="ad",
+        choices=("ad", "values"),
+        help="smoothed gradient from the members' reverse-mode gradients (ad) or from "
+        "their losses alone (values: forward runs, C_S only, robust to fine roughness)",
+    )
+    f.add_argument(
         "--synthetic",
         type=_nonneg("synthetic"),
         default=None,
@@ -273,6 +280,7 @@ def cmd_fit(a) -> int:
         profile_t0=not a.joint_t0,
         smooth=a.smooth,
         members=a.members if a.smooth > 0 else 1,
+        estimator=a.estimator,
         callback=show,
     )
     theta = {**{k: float(sc0.params._asdict()[k]) for k in ("cs", "eps")}, "t0": 0.0}
@@ -310,6 +318,7 @@ def cmd_fit(a) -> int:
             "decay": a.decay,
             "smooth": a.smooth,
             "members": a.members if a.smooth > 0 else 1,
+            "estimator": a.estimator,
             "data": pb.data.name,
             "nx": a.nx,
             "dim": a.dim,

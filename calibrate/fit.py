@@ -51,6 +51,20 @@ def smoothing_nodes(members: int) -> tuple[np.ndarray, np.ndarray]:
     return xi, w / w.sum()
 
 
+def smoothed_from_values(values, xi, wts, smooth: float) -> tuple[float, float]:
+    """(smoothed loss, its derivative) from the losses at C_S + smooth * xi_i.
+
+    With L_s(c) = E[L(c + smooth xi)], Stein's identity gives
+    L_s'(c) = E[L(c + smooth xi) xi] / smooth: a derivative from loss values alone,
+    whose error is set by the loss's roughness over the smoothing width, not by the
+    slope of its fine-scale wiggles (which dominates the reverse-mode average)."""
+    v = np.asarray(values, float)
+    return float(np.dot(wts, v)), float(np.dot(wts, v * xi)) / smooth
+
+
+ESTIMATORS = ("ad", "values")
+
+
 def fit(
     problem: Problem,
     theta0: dict[str, float],
@@ -61,6 +75,7 @@ def fit(
     profile_t0: bool = True,
     smooth: float = 0.0,
     members: int = 1,
+    estimator: str = "ad",
     callback: Callable[[dict], None] | None = None,
 ) -> FitResult:
     """Adam on theta / SCALES, projected into BOUNDS after every step.
@@ -80,6 +95,11 @@ def fit(
     averages out the fine-scale roughness of the loss in C_S, which otherwise sends
     the local gradient in either direction (see the profile notebook).
 
+    estimator "values" estimates the smoothed loss's derivative in C_S from the
+    members' losses instead (smoothed_from_values): forward runs only, in one vmapped
+    call, about a quarter of the cost of the reverse-mode members. It needs smooth > 0,
+    at least two members, and C_S as the only gradient variable (t0 profiled).
+
     Returns the best iterate seen (lowest, smoothed, loss), the losses and the full
     history; each record holds loss, cs/eps/t0 and d loss / d name of the gradient
     variables, and with an ensemble the member losses.
@@ -98,9 +118,31 @@ def fit(
     xi, wts = smoothing_nodes(members) if smooth > 0 else (np.zeros(1), np.ones(1))
     if smooth > 0 and "cs" not in free:
         raise ValueError("smoothing acts on C_S: fit cs")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose {' or '.join(ESTIMATORS)}")
+    if estimator == "values" and (smooth <= 0 or members < 2 or free != ["cs"]):
+        raise ValueError(
+            "the values estimator needs smoothing (smooth > 0, members >= 2) and C_S as "
+            "the only gradient variable (t0 profiled)"
+        )
     dtype = problem.scene.dtype
     u = {k: jnp.asarray(theta0[k] / SCALES[k], dtype) for k in free}
-    vg = value_and_grad(problem)
+    vg = value_and_grad(problem) if estimator == "ad" else None
+    forward = _member_losses(problem) if estimator == "values" else None
+
+    def evaluate_values(theta):
+        """evaluate() for the values estimator: the members in one vmapped forward call."""
+        nonlocal problem, forward
+        cs = np.abs(float(theta["cs"]) + smooth * xi)  # reflected: L is even in C_S
+        while True:
+            vals, aux = forward(jnp.asarray(cs, dtype))
+            new = adapt_scene(problem.scene, aux["flags"])
+            if new is None:
+                break
+            problem = dataclasses.replace(problem, scene=new)
+            forward = _member_losses(problem)
+        loss, g = smoothed_from_values(vals, xi, wts, smooth)
+        return loss, {"cs": g}, float(np.dot(wts, np.asarray(aux["t0"]))), list(map(float, vals))
 
     def evaluate(theta):
         """(loss, gradients, t0, member losses), smoothed over the ensemble."""
@@ -133,7 +175,7 @@ def fit(
     t_start = time.perf_counter()
     for it in range(iterations + 1):
         theta = {k: u[k] * SCALES[k] for k in free}
-        loss, grads, t0, each = evaluate(theta)
+        loss, grads, t0, each = (evaluate if vg is not None else evaluate_values)(theta)
         if not np.isfinite(loss):
             raise FloatingPointError(f"loss is not finite at iteration {it}: theta {theta}")
         rec = {"iteration": it, "loss": loss, **{k: float(v) for k, v in theta.items()}}
@@ -161,6 +203,14 @@ def fit(
         history=history,
         seconds=time.perf_counter() - t_start,
     )
+
+
+def _member_losses(problem: Problem):
+    """jit(vmap(C_S -> (loss, aux))): forward runs of the loss at several C_S values."""
+    from calibrate.loss import make_loss
+
+    loss = make_loss(problem)
+    return jax.jit(jax.vmap(lambda c: loss({"cs": c})))
 
 
 class Profile(NamedTuple):

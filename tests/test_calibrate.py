@@ -76,6 +76,30 @@ def test_synthetic_twin_recovers_cs(tmp_path):
     assert res["at_bounds"] == {}  # an interior minimum is not reported as pinned
 
 
+def test_smoothed_derivative_from_values_is_exact_for_a_cubic():
+    from calibrate.fit import smoothed_from_values, smoothing_nodes
+
+    xi, w = smoothing_nodes(3)  # exact for L(c + s xi) xi up to degree 5 in xi
+    a, b, c, s = 2.0, -0.5, 0.3, 0.05
+    vals = a * (c + s * xi) ** 3 + b * (c + s * xi)
+    loss, grad = smoothed_from_values(vals, xi, w, s)
+    assert loss == pytest.approx(a * (c**3 + 3 * c * s**2) + b * c, rel=1e-12)
+    assert grad == pytest.approx(3 * a * (c**2 + s**2) + b, rel=1e-12)
+
+
+def test_values_estimator_twin_recovers_cs(tmp_path):
+    out = tmp_path / "fit.json"
+    rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0.2",
+                         "--init-cs", "0.1", "--params", "cs", "--iterations", "12",
+                         "--learning-rate", "0.5", "--smooth", "0.01", "--members", "2",
+                         "--estimator", "values", "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["estimator"] == "values"
+    assert res["cs"] == pytest.approx(0.2, rel=0.05)
+    assert calibrate_main(["fit", "--estimator", "values", "--params", "cs,eps"]) == 2
+
+
 def test_a_fit_on_a_bound_is_flagged():
     from calibrate.fit import at_bounds
     from calibrate.loss import BOUNDS
