@@ -100,9 +100,13 @@ def fit(
     call, about a quarter of the cost of the reverse-mode members. It needs smooth > 0,
     at least two members, and C_S as the only gradient variable (t0 profiled).
 
-    Returns the best iterate seen (lowest, smoothed, loss), the losses and the full
-    history; each record holds loss, cs/eps/t0 and d loss / d name of the gradient
-    variables, and with an ensemble the member losses.
+    Returns an iterate, the losses and the full history; each record holds loss,
+    cs/eps/t0 and d loss / d name of the gradient variables, and with an ensemble the
+    member losses. The iterate is the one with the lowest (smoothed) loss for the "ad"
+    estimator, whose steps can wander off a minimum; for "values" it is the last one,
+    where the step has decayed and the smoothed gradient is near zero: the losses of a
+    few members still scatter by 10-30 % between nearby C_S, so the lowest of them
+    would pick a point of the basin at random.
     """
     names = sorted(theta0)
     for k in names:
@@ -196,6 +200,8 @@ def fit(
         upd, state = opt.update(gu, state, u)
         u = optax.apply_updates(u, upd)
         u = {k: jnp.clip(u[k], BOUNDS[k][0] / SCALES[k], BOUNDS[k][1] / SCALES[k]) for k in free}
+    if estimator == "values":
+        best = history[-1]
     return FitResult(
         theta={k: best[k] for k in names},
         loss_initial=history[0]["loss"],
