@@ -172,7 +172,10 @@ def fit(
         return loss, grads, float(np.dot(wts, t0s)), each
 
     rate = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=decay)
-    opt = optax.adam(rate)
+    # The values estimator's derivative is smooth along the path, so momentum only
+    # carries the step past the minimum (a twin fit at nx = 6 overshot 0.2 to 0.223 and
+    # could not come back with the decayed rate): it runs Adam without it.
+    opt = optax.adam(rate, b1=0.0 if estimator == "values" else 0.9)
     state = opt.init(u)
     history: list[dict] = []
     best = None
