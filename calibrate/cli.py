@@ -247,6 +247,11 @@ def cmd_fit(a) -> int:
         lo, hi = BOUNDS[k]
         if not lo <= init[k] <= hi:
             raise UsageError(f"--init-{k.replace('_', '-')} {init[k]} is outside [{lo}, {hi}]")
+    if "cs" in names and init["cs"] == 0:
+        raise UsageError(
+            "--init-cs 0 is a stationary point (nu_t ~ C_S^2, and the smoothed loss is even "
+            "in C_S): start above 0"
+        )
     pb = problem_from_args(a)
     if a.synthetic is not None:
         pb = synthetic_problem(pb, a.synthetic)

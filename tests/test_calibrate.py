@@ -112,6 +112,8 @@ def test_a_fit_on_a_bound_is_flagged():
 def test_fit_rejects_bad_input(capsys):
     assert calibrate_main(["fit", "--params", "cs,zeta"]) == 2
     assert "zeta" in capsys.readouterr().err
+    assert calibrate_main(["fit", "--init-cs", "0"]) == 2
+    assert "stationary" in capsys.readouterr().err
 
 
 def test_profile_forward_only_matches_the_profile_with_gradients(tmp_path):
