@@ -172,10 +172,13 @@ def fit(
         return loss, grads, float(np.dot(wts, t0s)), each
 
     rate = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=decay)
-    # The values estimator's derivative is smooth along the path, so momentum only
-    # carries the step past the minimum (a twin fit at nx = 6 overshot 0.2 to 0.223 and
-    # could not come back with the decayed rate): it runs Adam without it.
-    opt = optax.adam(rate, b1=0.0 if estimator == "values" else 0.9)
+    # The values estimator's derivative is smooth along the path but its size varies
+    # tenfold (0.05 at C_S = 0.13, 0.005 near the minimum on Koshizuka & Oka): Adam's
+    # momentum carried a twin fit (nx = 6) from 0.2 to 0.223 with no way back at the
+    # decayed rate, and without momentum its running scale shrank the steps until a
+    # start at 0.13 stalled short of the minimum. Sign steps of the decaying size walk
+    # to where the derivative changes sign and settle there within the last step.
+    opt = optax.sign_sgd(rate) if estimator == "values" else optax.adam(rate)
     state = opt.init(u)
     history: list[dict] = []
     best = None
