@@ -78,7 +78,8 @@ def fit(
     estimator: str = "ad",
     callback: Callable[[dict], None] | None = None,
 ) -> FitResult:
-    """Adam on theta / SCALES, projected into BOUNDS after every step.
+    """Adam (sign steps for the values estimator) on theta / SCALES, projected into
+    BOUNDS after every step.
 
     The step size follows a cosine from ``learning_rate`` down to ``decay`` times it
     at the last iteration (``decay`` = 1: a fixed rate). On the rough C_S landscape a
@@ -97,8 +98,9 @@ def fit(
 
     estimator "values" estimates the smoothed loss's derivative in C_S from the
     members' losses instead (smoothed_from_values): forward runs only, in one vmapped
-    call, about a quarter of the cost of the reverse-mode members. It needs smooth > 0,
-    at least two members, and C_S as the only gradient variable (t0 profiled).
+    call, about a quarter of the cost of the reverse-mode members; its steps are sign
+    steps of the decaying size learning_rate * SCALES["cs"]. It needs smooth > 0, at
+    least two members, and C_S as the only gradient variable (t0 profiled).
 
     Returns an iterate, the losses and the full history; each record holds loss,
     cs/eps/t0 and d loss / d name of the gradient variables, and with an ensemble the
