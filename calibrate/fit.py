@@ -57,9 +57,16 @@ def smoothed_from_values(values, xi, wts, smooth: float) -> tuple[float, float]:
     With L_s(c) = E[L(c + smooth xi)], Stein's identity gives
     L_s'(c) = E[L(c + smooth xi) xi] / smooth: a derivative from loss values alone,
     whose error is set by the loss's roughness over the smoothing width, not by the
-    slope of its fine-scale wiggles (which dominates the reverse-mode average)."""
+    slope of its fine-scale wiggles (which dominates the reverse-mode average).
+
+    The nodes are symmetric, so the sum pairs each node with its mirror image: at
+    C_S = 0, where the reflected evaluations are equal, the derivative is exactly 0
+    (not rounding noise, whose sign a sign step would follow off the bound)."""
     v = np.asarray(values, float)
-    return float(np.dot(wts, v)), float(np.dot(wts, v * xi)) / smooth
+    xi, wts = np.asarray(xi, float), np.asarray(wts, float)
+    if not (np.allclose(xi, -xi[::-1]) and np.allclose(wts, wts[::-1])):
+        raise ValueError("smoothing nodes must be symmetric about 0")
+    return float(np.dot(wts, v)), float(np.dot(wts * xi, v - v[::-1])) / (2 * smooth)
 
 
 ESTIMATORS = ("ad", "values")

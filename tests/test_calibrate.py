@@ -85,6 +85,8 @@ def test_smoothed_derivative_from_values_is_exact_for_a_cubic():
     loss, grad = smoothed_from_values(vals, xi, w, s)
     assert loss == pytest.approx(a * (c**3 + 3 * c * s**2) + b * c, rel=1e-12)
     assert grad == pytest.approx(3 * a * (c**2 + s**2) + b, rel=1e-12)
+    # Even in C_S about 0 (the reflected evaluations at C_S = 0): exactly no slope.
+    assert smoothed_from_values(np.abs(s * xi) ** 1.5 + 0.1, xi, w, s)[1] == 0.0
 
 
 def test_values_estimator_twin_recovers_cs(tmp_path):
