@@ -211,6 +211,8 @@ def fit(
             best = rec
         if it == iterations or not free:
             break
+        if estimator == "values" and grads["cs"] == 0.0:
+            break  # C_S = 0 (the reflected members agree): every later step is this one
         gu = {k: jnp.asarray(grads[k] * SCALES[k], dtype) for k in free}
         upd, state = opt.update(gu, state, u)
         u = optax.apply_updates(u, upd)

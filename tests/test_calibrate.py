@@ -102,6 +102,20 @@ def test_values_estimator_twin_recovers_cs(tmp_path):
     assert calibrate_main(["fit", "--estimator", "values", "--params", "cs,eps"]) == 2
 
 
+def test_values_fit_that_reaches_cs_0_stops_there(tmp_path):
+    """A twin whose target is C_S = 0: the sign steps reach the bound, where the
+    reflected members agree and the derivative is exactly 0; the fit stops."""
+    out = tmp_path / "fit.json"
+    rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0", "--init-cs",
+                         "0.04", "--params", "cs", "--iterations", "12", "--learning-rate", "1",
+                         "--smooth", "0.02", "--members", "3", "--estimator", "values",
+                         "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["cs"] == 0.0 and res["at_bounds"] == {"cs": "lower"}
+    assert len(res["history"]) < 13 and res["history"][-1]["grad_cs"] == 0.0
+
+
 def test_a_fit_on_a_bound_is_flagged():
     from calibrate.fit import at_bounds
     from calibrate.loss import BOUNDS
