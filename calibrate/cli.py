@@ -303,8 +303,9 @@ def cmd_fit(a) -> int:
     pinned = at_bounds({k: theta_fit[k] for k in names})
     for k, side in pinned.items():
         print(
-            f"note: {k} ended on its {side} bound {BOUNDS[k][side == 'upper']}: the data want "
-            f"a value beyond [{BOUNDS[k][0]}, {BOUNDS[k][1]}], so this is the bound, not a fit"
+            f"note: {k} ended on its {side} bound {BOUNDS[k][side == 'upper']}: the loss is "
+            f"lowest at or past the edge of [{BOUNDS[k][0]}, {BOUNDS[k][1]}], so this is the "
+            "bound, not an interior fit"
         )
     _write_json(
         a.json,
