@@ -421,7 +421,7 @@ def cmd_profile(a) -> int:
                 ax.plot([v - dv, v + dv], [l - g * dv, l + g * dv], "r-", lw=1)
         ax.set_xlabel(a.param)
         ax.set_ylabel("loss (mean squared dZ)")
-        ax.set_title("loss landscape; red: local gradient")
+        ax.set_title("loss landscape" + ("" if a.no_grad else "; red: local gradient"))
         fig.tight_layout()
         fig.savefig(a.plot, dpi=100)
     return 0
