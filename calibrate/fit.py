@@ -30,8 +30,8 @@ class FitResult:
 def at_bounds(theta: dict, rtol: float = 1e-6) -> dict[str, str]:
     """The parameters of ``theta`` that sit on a bound of BOUNDS: name -> 'lower'/'upper'.
 
-    A fit that ends there has not found a minimum inside the physical range: the data
-    want a value beyond it, and the number is the bound, not a calibration."""
+    A fit that ends there has not found a minimum inside the physical range: the loss
+    is lowest at or past the edge, and the number is the bound, not a calibration."""
     out = {}
     for k, v in theta.items():
         lo, hi = BOUNDS[k]
