@@ -144,7 +144,7 @@ def fit(
     forward = _member_losses(problem) if estimator == "values" else None
 
     def evaluate_values(theta):
-        """evaluate() for the values estimator: the members in one vmapped forward call."""
+        """evaluate_ad() for the values estimator: the members in one vmapped forward call."""
         nonlocal problem, forward
         cs = np.abs(float(theta["cs"]) + smooth * xi)  # reflected: L is even in C_S
         while True:
@@ -157,7 +157,7 @@ def fit(
         loss, g = smoothed_from_values(vals, xi, wts, smooth)
         return loss, {"cs": g}, float(np.dot(wts, np.asarray(aux["t0"]))), list(map(float, vals))
 
-    def evaluate(theta):
+    def evaluate_ad(theta):
         """(loss, gradients, t0, member losses), smoothed over the ensemble."""
         nonlocal problem, vg
         loss, grads, t0s, each = 0.0, {k: 0.0 for k in free}, [], []
@@ -180,6 +180,7 @@ def fit(
             t0s.append(float(aux["t0"]))
         return loss, grads, float(np.dot(wts, t0s)), each
 
+    evaluate = evaluate_values if estimator == "values" else evaluate_ad
     rate = optax.cosine_decay_schedule(learning_rate, max(iterations, 1), alpha=decay)
     # The values estimator's derivative is smooth along the path but its size varies
     # tenfold (0.05 at C_S = 0.13, 0.005 near the minimum on Koshizuka & Oka): Adam's
@@ -194,7 +195,7 @@ def fit(
     t_start = time.perf_counter()
     for it in range(iterations + 1):
         theta = {k: u[k] * SCALES[k] for k in free}
-        loss, grads, t0, each = (evaluate if vg is not None else evaluate_values)(theta)
+        loss, grads, t0, each = evaluate(theta)
         if not np.isfinite(loss):
             raise FloatingPointError(f"loss is not finite at iteration {it}: theta {theta}")
         rec = {"iteration": it, "loss": loss, **{k: float(v) for k, v in theta.items()}}

@@ -270,9 +270,9 @@ def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: 
     # Water spreading along a face brings rows near it that are not near it now, and an
     # overflow costs a re-run. In the 2D dam break (nx 10-40) the rows near a wall grew
     # 1.7 x from rest to t = 0.3 s (bed, then far wall): hence margin 2, and at least a
-    # quarter of the rows get a slot in 2D. The 3D
-    # slab (4 particles across, the bed and end walls as wall particles) overflowed
-    # 1.5 x its rows at rest (0.32 n) within 0.3 s: half of them get a slot there.
+    # quarter of the rows get a slot in 2D. The 3D slab (4 particles across, the bed
+    # and end walls as wall particles) overflowed 1.5 x its rows at rest (0.32 n)
+    # within 0.3 s: half of them get a slot there.
     floor = q.shape[0] // (4 if q.shape[1] == 2 else 2)
     rows = min(q.shape[0], max(int(np.ceil(int(near.sum()) * margin)) + 8, floor))
     return cell_cap, rows, int(np.ceil(k * 1.3)) + 2
