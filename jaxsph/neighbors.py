@@ -138,9 +138,11 @@ def _compact(cand, ok, k_cap: int, fill):
     return index, mask, count
 
 
-def _within(q, p, r_cut: float):
-    d = q[:, None, :] - p
-    return jnp.sum(d * d, axis=-1) < r_cut * r_cut
+def _within(q, points, cand, r_cut: float):
+    """(Nq, C) bool: candidate ``cand`` of each query lies within r_cut of it. One
+    gather per coordinate, so the (Nq, C) arrays keep C as the vectorised axis."""
+    r2 = sum((q[:, i : i + 1] - points[:, i][cand]) ** 2 for i in range(q.shape[1]))
+    return r2 < r_cut * r_cut
 
 
 def build_table(
@@ -170,7 +172,7 @@ def build_table(
     qcid, inside = _around(q_points, grid)
     cand, ok = _candidates(cells, qcid, inside, cell_cap)
     ids = jnp.arange(n_query, dtype=jnp.int32) + query_start
-    ok &= _within(q_points, points[cand], r_cut) & (cand != ids[:, None])
+    ok &= _within(q_points, points, cand, r_cut) & (cand != ids[:, None])
     index, mask, count = _compact(cand, ok, k_cap, ids)
     flags |= jnp.where(jnp.max(count) > k_cap, NEIGHBOR_OVERFLOW, 0)
     empty = jnp.zeros((0,), jnp.int32)
@@ -204,7 +206,7 @@ def build_wall_table(q_points, walls, *, grid: Grid, r_cut: float, cell_cap: int
         rows = jnp.argsort(~near, stable=True)[:rows_cap].astype(jnp.int32)
         flags |= jnp.where(jnp.sum(near) > rows_cap, WALL_ROWS_OVERFLOW, 0)
     cand, ok = _candidates(cells, qcid[rows], inside[rows], cell_cap)
-    ok &= _within(q_points[rows], walls[cand], r_cut) & near[rows][:, None]
+    ok &= _within(q_points[rows], walls, cand, r_cut) & near[rows][:, None]
     index, mask, count = _compact(cand, ok, k_cap, jnp.zeros(rows_cap, jnp.int32))
     flags |= jnp.where(jnp.max(count) > k_cap, WALL_NEIGHBOR_OVERFLOW, 0)
     return rows, index, mask, flags.astype(jnp.int32)

@@ -3,6 +3,12 @@
 One call computes every pair quantity (r_ab, |r_ab|, W, grad W) once and shares it
 between the velocity-gradient pass (for the Smagorinsky nu_t), the continuity,
 momentum and XSPH sums. Only the terms that ``config.physics`` switches on are traced.
+
+Pair fields are kept as structure of arrays: a vector over the (N, K) table is a tuple
+of d arrays of shape (N, K), never an (N, K, d) array. XLA's CPU backend vectorises
+along the last axis, and a last axis of length 2 or 3 left most of each vector
+register empty: the same pressure-and-continuity sums ran 2x faster in this layout
+(2D nx = 40, 3200 x 46 slots: 1.65 against 3.32 ms per evaluation).
 """
 
 from __future__ import annotations
@@ -16,6 +22,9 @@ from jaxsph import boundary
 from jaxsph.kernel import cubic_spline, cubic_spline_dr
 from jaxsph.neighbors import Table
 from jaxsph.state import Config, Params, State
+
+#: A vector field over the table: d arrays (N, K), one per component.
+Vec = tuple[jax.Array, ...]
 
 
 class Rates(NamedTuple):
@@ -31,39 +40,51 @@ def pressure(config: Config, density):
     return config.B * ((density / config.rho0) ** config.gamma - 1.0)
 
 
-class Pairs(NamedTuple):
-    """Per-pair geometry, shapes (N, K[, d]); entries outside ``valid`` are zero."""
+def _dot(a: Vec, b: Vec):
+    return sum(ai * bi for ai, bi in zip(a, b, strict=True))
 
-    r_ab: jax.Array
+
+def _minus(a, b: Vec) -> Vec:
+    """a_i[:, None] - b_i per component: a (N, d) row values, b the partners'."""
+    return tuple(a[:, i : i + 1] - bi for i, bi in enumerate(b))
+
+
+class Pairs(NamedTuple):
+    """Per-pair geometry over the (N, K) table; entries outside ``valid`` are zero."""
+
+    r_ab: Vec
     r2: jax.Array  # |r_ab|^2, safe (1 where masked)
     q: jax.Array
     w: jax.Array
-    grad_w: jax.Array
+    grad_w: Vec
     valid: jax.Array  # a real partner at r > 0
 
 
-def pair_geometry(config: Config, x_a, x_b, mask) -> Pairs:
-    """Kernel values and gradients for every table entry (double-where safe at r = 0)."""
-    r_ab = x_a[:, None, :] - x_b
-    r2_raw = jnp.sum(r_ab * r_ab, axis=-1)
+def pair_geometry(config: Config, x_a, x_b: Vec, mask) -> Pairs:
+    """Kernel values and gradients for every table entry (double-where safe at r = 0).
+
+    x_a: (N, d) the rows' positions; x_b: the partners' positions, per component.
+    """
+    r_ab = _minus(x_a, x_b)
+    r2_raw = _dot(r_ab, r_ab)
     valid = mask & (r2_raw > 0.0)
     r2 = jnp.where(valid, r2_raw, 1.0)
     r = jnp.sqrt(r2)
     q = r / config.h
     w = jnp.where(valid, cubic_spline(q, config.h, config.dim), 0.0)
-    dwdr = jnp.where(valid, cubic_spline_dr(q, config.h, config.dim), 0.0)
-    grad_w = (dwdr / r)[..., None] * r_ab
-    return Pairs(r_ab, r2, q, w, grad_w, valid)
+    dwdr_r = jnp.where(valid, cubic_spline_dr(q, config.h, config.dim), 0.0) / r
+    return Pairs(r_ab, r2, q, w, tuple(dwdr_r * ri for ri in r_ab), valid)
 
 
-def velocity_gradient(config: Config, v_a, v_b, rho_b, pairs: Pairs):
+def velocity_gradient(config: Config, v_ab: Vec, rho_b, pairs: Pairs):
     """(grad v)_a = sum_b (m_b / rho_b) (v_b - v_a) (x) grad_a W_ab (eq. 27), (N, d, d) in 1/s.
 
-    Element [a, i, j] is d v_i / d x_j. Walls are left out (they are not in the table).
+    Element [a, i, j] is d v_i / d x_j; v_ab = v_a - v_b. Walls are left out (they are
+    not in the table).
     """
-    vol = jnp.where(pairs.valid, config.mass / rho_b, 0.0)
-    dv = v_b - v_a[:, None, :]
-    return jnp.einsum("nk,nki,nkj->nij", vol, dv, pairs.grad_w)
+    vol = jnp.where(pairs.valid, -config.mass / rho_b, 0.0)
+    rows = [[jnp.sum(vol * vi * gj, axis=1) for gj in pairs.grad_w] for vi in v_ab]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
 def strain_rate_norm(grad_v):
@@ -93,7 +114,7 @@ def _viscous(config: Config, params: Params, pairs: Pairs, vr, rho_a, rho_b, nu_
         coef = params.k_visc * nu_ab * vr / (rho_bar * (pairs.r2 + eta2))
         c_grad = jnp.where(pairs_on, m * coef, 0.0)
     elif ph.viscosity == "morris":
-        rdw = jnp.sum(pairs.r_ab * pairs.grad_w, axis=-1)
+        rdw = _dot(pairs.r_ab, pairs.grad_w)
         coef = 4.0 * nu_ab * rdw / ((rho_a[:, None] + rho_b) * (pairs.r2 + eta2))
         c_vel = jnp.where(pairs.valid, m * coef, 0.0)
     if ph.artificial:
@@ -103,17 +124,20 @@ def _viscous(config: Config, params: Params, pairs: Pairs, vr, rho_a, rho_b, nu_
     return c_grad, c_vel
 
 
-def _pair_sum(pairs: Pairs, v_ab, c_grad, c_vel, c_r=None, extra=()):
-    """sum_b (c_grad grad W + c_vel v_ab + c_r r_ab) and the extra (N, K, m) columns,
-    in one reduction (so XLA evaluates the pair geometry once): (N, d + sum m)."""
-    acc = 0.0
-    if c_grad is not None:
-        acc = c_grad[..., None] * pairs.grad_w
-    if c_vel is not None:
-        acc = acc + c_vel[..., None] * v_ab
-    if c_r is not None:
-        acc = acc + c_r[..., None] * pairs.r_ab
-    return jnp.sum(jnp.concatenate([acc, *extra], axis=-1), axis=1)
+def _pair_sum(pairs: Pairs, v_ab: Vec, c_grad, c_vel, c_r=None):
+    """sum_b (c_grad grad W + c_vel v_ab + c_r r_ab), (N, d); each coefficient (N, K)
+    or None where its term is off."""
+    terms = [(c, v) for c, v in ((c_grad, pairs.grad_w), (c_vel, v_ab), (c_r, pairs.r_ab))
+             if c is not None]  # fmt: skip
+    comps = [sum(c * v[i] for c, v in terms) for i in range(len(v_ab))]
+    return jnp.stack([jnp.sum(x, axis=1) for x in comps], axis=-1)
+
+
+def _gather(columns, index) -> list[jax.Array]:
+    """Each (P,) column gathered at the (N, K) table. One gather per column: faster
+    than one gather of the (C, P) stack (2D nx = 40 `les`: 2.88 against 3.45 ms per
+    evaluation) or of the (P, C) rows (4.69 ms, with the (N, K, d) layout)."""
+    return [c[index] for c in columns]
 
 
 def wall_acceleration(config: Config, params: Params, x_a, v_a, rho_a, nu_t_a, walls, table):
@@ -122,13 +146,14 @@ def wall_acceleration(config: Config, params: Params, x_a, v_a, rho_a, nu_t_a, w
     viscous terms with a wall at rest (density rho0, and the fluid's own eddy
     viscosity). x_a, v_a, rho_a, nu_t_a: the rows' values (nu_t_a None without LES)."""
     ph = config.physics
-    x_w = walls[table.wall_index]
+    d = config.dim
+    x_w = tuple(_gather([walls[:, i] for i in range(d)], table.wall_index))
     pairs = pair_geometry(config, x_a, x_w, table.wall_mask)
-    v_ab = jnp.broadcast_to(v_a[:, None, :], pairs.r_ab.shape)
     c_wall = boundary.wall_coefficient(config, params.wall_k, pairs.r2, pairs.q, pairs.valid)
+    v_ab = tuple(jnp.broadcast_to(v_a[:, i : i + 1], pairs.r2.shape) for i in range(d))
     c_grad = c_vel = None
     if ph.wall_friction:
-        vr = jnp.sum(v_ab * pairs.r_ab, axis=-1)
+        vr = _dot(v_ab, pairs.r_ab)
         nu_ab = params.nu if nu_t_a is None else params.nu + nu_t_a[:, None]
         rho_w = jnp.full_like(pairs.r2, config.rho0)
         c_grad, c_vel = _viscous(config, params, pairs, vr, rho_a, rho_w, nu_ab)
@@ -156,21 +181,21 @@ def rates(
     m = config.mass
     d = config.dim
     pos, vel, rho = boundary.extend(config, state, walls, table.ghosts)
-    # One gather of everything a partner contributes: position, velocity, density and
-    # p / rho^2 (the EOS power is taken per particle, not per pair).
-    packed = jnp.concatenate([pos, vel, rho[:, None], (pressure(config, rho) / rho**2)[:, None]], 1)
-    gathered = packed[table.index]
-    x_b, v_b = gathered[..., :d], gathered[..., d : 2 * d]
-    rho_b, pr_b = gathered[..., 2 * d], gathered[..., 2 * d + 1]
+    # Everything a partner contributes: position, velocity, density and p / rho^2 (the
+    # EOS power is taken per particle, not per pair).
+    columns = [pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)]
+    gathered = _gather(columns + [rho, pressure(config, rho) / rho**2], table.index)
+    x_b, v_b = tuple(gathered[:d]), tuple(gathered[d : 2 * d])
+    rho_b, pr_b = gathered[2 * d], gathered[2 * d + 1]
     x_a, v_a, rho_a = rows if rows is not None else state
     pairs = pair_geometry(config, x_a, x_b, table.mask)
-    v_ab = v_a[:, None, :] - v_b
-    vr = jnp.sum(v_ab * pairs.r_ab, axis=-1)
+    v_ab = _minus(v_a, v_b)
+    vr = _dot(v_ab, pairs.r_ab)
 
-    # Every pair term is a coefficient times grad W, v_ab or r_ab, summed over partners
-    # in a single reduction. Continuity (eq. 18 without the density-correlation term),
-    # with raw velocities; the pressure gradient (eq. 20).
-    c_rho = jnp.where(pairs.valid, m * jnp.sum(v_ab * pairs.grad_w, -1), 0.0)
+    # Every pair term is a coefficient times grad W, v_ab or r_ab, summed over partners.
+    # Continuity (eq. 18 without the density-correlation term), with raw velocities;
+    # the pressure gradient (eq. 20).
+    drho = m * jnp.sum(_dot(v_ab, pairs.grad_w), axis=1)
     pr_a = pressure(config, rho_a) / rho_a**2
     c_grad = jnp.where(pairs.valid, -m * (pr_a[:, None] + pr_b), 0.0)
     c_vel = None
@@ -178,7 +203,7 @@ def rates(
     if ph.viscosity != "none" or ph.artificial:
         nu_ab = params.nu
         if ph.les and ph.viscosity != "none":
-            nu_t = eddy_viscosity(config, params, velocity_gradient(config, v_a, v_b, rho_b, pairs))
+            nu_t = eddy_viscosity(config, params, velocity_gradient(config, v_ab, rho_b, pairs))
             nu_t_all = (
                 nu_t if axis_name is None else jax.lax.all_gather(nu_t, axis_name, tiled=True)
             )
@@ -187,20 +212,17 @@ def rates(
         c_visc, c_vel = _viscous(config, params, pairs, vr, rho_a, rho_b, nu_ab)
         if c_visc is not None:
             c_grad = c_grad + c_visc
-
-    extra = [c_rho[..., None]]
-    if ph.xsph:
-        rho_bar = 0.5 * (rho_a[:, None] + rho_b)
-        c_x = jnp.where(pairs.valid, params.eps * m * pairs.w / rho_bar, 0.0)
-        extra.append(c_x[..., None] * (-v_ab))
-    total = _pair_sum(pairs, v_ab, c_grad, c_vel, extra=extra)
-    acc, drho = total[:, :d], total[:, d]
+    acc = _pair_sum(pairs, v_ab, c_grad, c_vel)
     if config.n_wall:
         r = table.wall_rows
         acc_w = wall_acceleration(config, params, x_a[r], v_a[r], rho_a[r],
                                   None if nu_t is None else nu_t[r], walls, table)  # fmt: skip
         acc = acc.at[r].add(acc_w)
-    dx = v_a + total[:, d + 1 :] if ph.xsph else v_a
+    dx = v_a
+    if ph.xsph:
+        rho_bar = 0.5 * (rho_a[:, None] + rho_b)
+        c_x = jnp.where(pairs.valid, params.eps * m * pairs.w / rho_bar, 0.0)
+        dx = v_a - jnp.stack([jnp.sum(c_x * vi, axis=1) for vi in v_ab], axis=-1)
     if ph.gravity:
         acc = acc.at[:, 1].add(-config.g)
     return Rates(position=dx, velocity=acc, density=drho)
