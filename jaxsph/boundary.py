@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.kernel import wendland_wall
-from jaxsph.neighbors import GHOST_OVERFLOW
+from jaxsph.neighbors import GHOST_OVERFLOW, stable_order
 from jaxsph.state import Config, State
 
 FLUID, WALL, GHOST = 0, 1, 2
@@ -63,7 +63,7 @@ def ghost_parents(config: Config, position):
         if cap >= n:
             order = jnp.arange(n, dtype=jnp.int32)
         else:  # near particles first (stable), then far ones as padding
-            order = jnp.argsort(~near, stable=True)[:cap].astype(jnp.int32)
+            order = stable_order(~near, 2)[:cap]
             flags |= jnp.where(jnp.sum(near) > cap, GHOST_OVERFLOW, 0)
         parents.append(order)
         valid.append(near[order])

@@ -108,14 +108,14 @@ def _grow(config: Config, flags: int) -> tuple[Config, str]:
 PATIENCE = 4
 
 #: Capacities may grow to this multiple of what water near rest density can put in a
-#: cell ((cell / dx)^d) or in a neighbourhood (the ball of radius r_list, in units of
-#: dx^d); beyond it particles are clumping and the run is unstable.
+#: run of cells ((2 reach + 1) (cell / dx)^d) or in a neighbourhood (the ball of radius
+#: r_list, in units of dx^d); beyond it particles are clumping and the run is unstable.
 MAX_CROWDING = 6.0
 
 
 def _check_crowding(config: Config) -> None:
     d = config.dim
-    per_cell = (config.grid.cell / config.dx) ** d
+    per_cell = (2 * config.grid.reach + 1) * (config.grid.cell / config.dx) ** d
     ball = (math.pi if d == 2 else 4.0 * math.pi / 3.0) * (config.r_list / config.dx) ** d
     for name, limit in (("cell_cap", per_cell), ("k_cap", ball)):
         if getattr(config, name) > MAX_CROWDING * limit:

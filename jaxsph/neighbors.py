@@ -5,6 +5,13 @@
 limits are checked inside the compiled code and reported as flags (never silently
 truncated); the host then grows the capacity and re-runs (see driver.py).
 
+Candidates come in *runs*: cells are numbered with the last axis fastest and points
+are sorted by cell, so the 2R + 1 cells around a query along the last axis hold one
+contiguous slice of the sorted points. A query scans (2R + 1)^(d-1) such runs, and
+``cell_cap`` bounds the points in one run (not in one cell): a run's count varies
+less than a cell's, so less of the candidate block is padding. With cells of side
+r_cut / R (Grid.reach = R), R = 2 scans a (2.5 r_cut)^d box instead of (3 r_cut)^d.
+
 The table is built with the cutoff ``r_list = 2h + skin`` and reused for
 ``rebuild_every`` steps; integrate.py checks that no particle moved more than
 skin / 2 since the build, so no pair inside 2h can be missing.
@@ -59,22 +66,23 @@ class Table(NamedTuple):
     wall_mask: jax.Array
 
 
-def make_grid(lo, hi, cell: float) -> Grid:
-    """A grid of cubic cells of side ``cell`` covering the box [lo, hi]."""
+def make_grid(lo, hi, r_cut: float, reach: int = 1) -> Grid:
+    """A grid of cubic cells of side r_cut / reach covering the box [lo, hi]: a query
+    finds every point within r_cut in the ``reach`` cells on each side of its own."""
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
+    cell = r_cut / reach
     shape = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
-    return Grid(
-        lo=tuple(float(v) for v in lo), cell=float(cell), shape=tuple(int(s) for s in shape)
-    )
+    return Grid(lo=tuple(float(v) for v in lo), cell=float(cell),
+                shape=tuple(int(s) for s in shape), reach=int(reach))  # fmt: skip
 
 
 def cell_coords(points, grid: Grid):
     """Integer cell coordinates (P, d), clipped into the grid.
 
-    Clipping is a contraction, so two points closer than one cell side still land in
-    the same or adjacent cells: a point outside the grid keeps all its neighbours
-    (the crowding it causes in edge cells is caught by the cell-capacity check).
+    Clipping is a contraction, so two points closer than r_cut still land within
+    ``reach`` cells of each other: a point outside the grid keeps all its neighbours
+    (the crowding it causes in edge cells is caught by the capacity check).
     """
     lo = jnp.asarray(grid.lo, dtype=points.dtype)
     c = jnp.floor((points - lo) / grid.cell).astype(jnp.int32)
@@ -88,10 +96,25 @@ def _ravel(c, shape):
     return flat
 
 
+def _window(values, grid: Grid, op, fill):
+    """(n_cells, ...) per-cell values reduced by ``op`` over each cell's run: the cells
+    within ``reach`` of it along the last axis (past the grid edge: ``fill``)."""
+    r = grid.reach
+    a = values.reshape(grid.shape + values.shape[1:])
+    pad = [(0, 0)] * a.ndim
+    pad[len(grid.shape) - 1] = (r, r)
+    a = jnp.pad(a, pad, constant_values=fill)
+    n = grid.shape[-1]
+    out = a[..., 0:n] if values.ndim == 1 else a[..., 0:n, :]
+    for k in range(1, 2 * r + 1):
+        out = op(out, a[..., k : k + n] if values.ndim == 1 else a[..., k : k + n, :])
+    return out.reshape(values.shape)
+
+
 class _Cells(NamedTuple):
     order: jax.Array  # point indices sorted by cell
     starts: jax.Array  # (n_cells,) first slot of each cell in ``order``
-    counts: jax.Array  # (n_cells,) points per cell
+    run_counts: jax.Array  # (n_cells,) points in the run centred on each cell
 
 
 def _bin(points, grid: Grid, active=None) -> _Cells:
@@ -100,27 +123,54 @@ def _bin(points, grid: Grid, active=None) -> _Cells:
     if active is not None:
         cid = jnp.where(active, cid, grid.n_cells)
     counts = jnp.zeros(grid.n_cells + 1, jnp.int32).at[cid].add(1)[: grid.n_cells]
-    return _Cells(jnp.argsort(cid), jnp.cumsum(counts) - counts, counts)
+    order = stable_order(cid, grid.n_cells + 1)
+    return _Cells(order, jnp.cumsum(counts) - counts, _window(counts, grid, jnp.add, 0))
 
 
-def _around(q_points, grid: Grid):
-    """Flat ids (Nq, 3^d) of the cells around each query point, and which are inside."""
+def stable_order(keys, n_keys: int):
+    """A stable argsort of int ``keys`` in [0, n_keys), (n,) int32.
+
+    Sorting the combined keys key * n + i alone (no payload) and taking i back out is
+    4x faster than argsort on XLA's CPU backend (2D nx = 40, 7105 points: 0.15 against
+    0.65 ms); argsort remains for keys that would overflow int32.
+    """
+    n = keys.shape[0]
+    if n_keys * n < 2**31:
+        return jnp.sort(keys.astype(jnp.int32) * n + jnp.arange(n, dtype=jnp.int32)) % n
+    return jnp.argsort(keys, stable=True).astype(jnp.int32)
+
+
+class _Runs(NamedTuple):
+    centre: jax.Array  # (Nq, M) flat id of the cell each run is centred on
+    first: jax.Array  # (Nq, M) flat id of the run's first cell
+    inside: jax.Array  # (Nq, M) bool: the run's row of cells lies inside the grid
+
+
+def _runs(q_points, grid: Grid) -> _Runs:
+    """The (2 reach + 1)^(d-1) runs around each query point."""
     dim = q_points.shape[1]
-    offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=dim)), dtype=jnp.int32)
+    r = grid.reach
+    lead = list(itertools.product(range(-r, r + 1), repeat=dim - 1))
+    offsets = jnp.asarray([o + (0,) for o in lead], dtype=jnp.int32).reshape(-1, dim)
     qc = cell_coords(q_points, grid)[:, None, :] + offsets[None]
     shape = jnp.asarray(grid.shape)
     inside = jnp.all((qc >= 0) & (qc < shape), axis=-1)
-    return _ravel(jnp.clip(qc, 0, shape - 1), grid.shape), inside
+    qc = jnp.clip(qc, 0, shape - 1)
+    centre = _ravel(qc, grid.shape)
+    first = centre - jnp.minimum(qc[..., -1], r)
+    return _Runs(centre, first, inside)
 
 
-def _candidates(cells: _Cells, qcid, inside, cap: int):
-    """Point indices (Nq, 3^d * cap) in the cells ``qcid`` and which slots are filled."""
+def _candidates(cells: _Cells, runs: _Runs, cap: int):
+    """Point indices (Nq, M * cap) in the runs around each query, and which slots are
+    filled."""
     slot = jnp.arange(cap, dtype=jnp.int32)
-    pos = cells.starts[qcid][..., None] + slot
-    ok = inside[..., None] & (slot < cells.counts[qcid][..., None])
+    pos = cells.starts[runs.first][..., None] + slot
+    ok = runs.inside[..., None] & (slot < cells.run_counts[runs.centre][..., None])
     n = cells.order.shape[0]
-    cand = cells.order[jnp.clip(pos, 0, n - 1)].reshape(qcid.shape[0], -1).astype(jnp.int32)
-    return cand, ok.reshape(qcid.shape[0], -1)
+    nq = runs.first.shape[0]
+    cand = cells.order[jnp.clip(pos, 0, n - 1)].reshape(nq, -1).astype(jnp.int32)
+    return cand, ok.reshape(nq, -1)
 
 
 def _compact(cand, ok, k_cap: int, fill):
@@ -162,15 +212,15 @@ def build_table(
     points: (P, d) positions in m. query_start may be traced (a shard's offset).
     active: optional (P,) bool; inactive points are left out of every cell (and so of
     every neighbour set). The returned ``ghosts`` and wall fields are empty; callers
-    fill them. Candidates come from the 3^d cells around each query; they are filtered
+    fill them. Candidates come from the runs of cells around each query (at most
+    ``cell_cap`` points per run, else CELL_OVERFLOW); they are filtered
     by distance here, once per rebuild, so the force loops only see the (Nq, k_cap)
     table.
     """
     cells = _bin(points, grid, active)
-    flags = jnp.where(jnp.max(cells.counts) > cell_cap, CELL_OVERFLOW, 0)
+    flags = jnp.where(jnp.max(cells.run_counts) > cell_cap, CELL_OVERFLOW, 0)
     q_points = jax.lax.dynamic_slice_in_dim(points, query_start, n_query)
-    qcid, inside = _around(q_points, grid)
-    cand, ok = _candidates(cells, qcid, inside, cell_cap)
+    cand, ok = _candidates(cells, _runs(q_points, grid), cell_cap)
     ids = jnp.arange(n_query, dtype=jnp.int32) + query_start
     ok &= _within(q_points, points, cand, r_cut) & (cand != ids[:, None])
     index, mask, count = _compact(cand, ok, k_cap, ids)
@@ -187,25 +237,25 @@ def build_wall_table(q_points, walls, *, grid: Grid, r_cut: float, cell_cap: int
     into ``walls``, mask (R, k_cap), flags).
 
     A query is a candidate row when it lies within r_cut of the bounding box of the
-    wall particles of one of the 3^d cells around it (a bound that is tight along a
-    face, so few rows without partners take a slot); the first ``rows_cap``
+    wall particles of one of the runs of cells around it (a bound that is tight along
+    a face, so few rows without partners take a slot); the first ``rows_cap``
     candidates get a row (WALL_ROWS_OVERFLOW if there are more), each with at most
     ``k_cap`` partners (WALL_NEIGHBOR_OVERFLOW). The slots left over hold rows with no
-    wall nearby and an empty mask. cell_cap bounds the wall particles per cell
+    wall nearby and an empty mask. cell_cap bounds the wall particles per run
     (CELL_OVERFLOW; walls do not move, so the scene sizes it exactly).
     """
     n_query = q_points.shape[0]
     cells = _bin(walls, grid)
-    flags = jnp.where(jnp.max(cells.counts) > cell_cap, CELL_OVERFLOW, 0)
-    qcid, inside = _around(q_points, grid)
-    near = _near_walls(q_points, walls, grid, qcid, inside, r_cut)
+    flags = jnp.where(jnp.max(cells.run_counts) > cell_cap, CELL_OVERFLOW, 0)
+    runs = _runs(q_points, grid)
+    near = _near_walls(q_points, walls, grid, runs, r_cut)
     if rows_cap >= n_query:
         rows = jnp.arange(n_query, dtype=jnp.int32)
         rows_cap = n_query
     else:
-        rows = jnp.argsort(~near, stable=True)[:rows_cap].astype(jnp.int32)
+        rows = stable_order(~near, 2)[:rows_cap]
         flags |= jnp.where(jnp.sum(near) > rows_cap, WALL_ROWS_OVERFLOW, 0)
-    cand, ok = _candidates(cells, qcid[rows], inside[rows], cell_cap)
+    cand, ok = _candidates(cells, _Runs(*(a[rows] for a in runs)), cell_cap)
     ok &= _within(q_points[rows], walls, cand, r_cut) & near[rows][:, None]
     index, mask, count = _compact(cand, ok, k_cap, jnp.zeros(rows_cap, jnp.int32))
     flags |= jnp.where(jnp.max(count) > k_cap, WALL_NEIGHBOR_OVERFLOW, 0)
@@ -223,10 +273,12 @@ def brute_force(points, n_query: int, r_cut: float) -> list[set[int]]:
     return out
 
 
-def _host_cells(points, grid: Grid) -> np.ndarray:
-    """Integer cell coordinates (P, d) in numpy, clipped into the grid (as cell_coords)."""
+def _host_run_max(points, grid: Grid) -> int:
+    """The most points in one run of cells (numpy; the count _bin checks)."""
     c = np.floor((np.asarray(points, float) - np.asarray(grid.lo)) / grid.cell).astype(int)
-    return np.clip(c, 0, np.asarray(grid.shape) - 1)
+    c = np.clip(c, 0, np.asarray(grid.shape) - 1)
+    counts = np.bincount(np.ravel_multi_index(c.T, grid.shape), minlength=grid.n_cells)
+    return int(jnp.max(_window(jnp.asarray(counts), grid, jnp.add, 0)))
 
 
 def _max_within(q, p, r_cut: float) -> int:
@@ -241,34 +293,35 @@ def _max_within(q, p, r_cut: float) -> int:
 def suggest_capacity(points, n_query: int, *, grid: Grid, r_cut: float, margin: float = 1.5):
     """Host-side choice of (cell_cap, k_cap) from a configuration, with a margin."""
     p = np.asarray(points, dtype=float)
-    cell_cap = int(np.bincount(np.ravel_multi_index(_host_cells(p, grid).T, grid.shape)).max())
     k = _max_within(p[:n_query], p, r_cut) - 1  # not counting the point itself
-    return int(np.ceil(cell_cap * margin)) + 2, int(np.ceil(k * margin)) + 2
+    return int(np.ceil(_host_run_max(p, grid) * margin)) + 2, int(np.ceil(k * margin)) + 2
 
 
-def _near_walls(q_points, walls, grid: Grid, qcid, inside, r_cut: float):
-    """(Nq,) bool: within r_cut of the box bounding some cell's wall particles."""
+def _near_walls(q_points, walls, grid: Grid, runs: _Runs, r_cut: float):
+    """(Nq,) bool: within r_cut of the box bounding some run's wall particles."""
     cid = _ravel(cell_coords(walls, grid), grid.shape)
     big = jnp.finfo(walls.dtype).max
     lo = jnp.full((grid.n_cells, walls.shape[1]), big, walls.dtype).at[cid].min(walls)
     hi = jnp.full((grid.n_cells, walls.shape[1]), -big, walls.dtype).at[cid].max(walls)
+    lo = _window(lo, grid, jnp.minimum, big)[runs.centre]
+    hi = _window(hi, grid, jnp.maximum, -big)[runs.centre]
     x = q_points[:, None, :]
-    gap = jnp.maximum(jnp.maximum(lo[qcid] - x, x - hi[qcid]), 0.0)
-    gap = jnp.minimum(gap, 2.0 * r_cut)  # empty cells (lo = +big) stay finite
-    return jnp.any(inside & (jnp.sum(gap * gap, axis=-1) < r_cut * r_cut), axis=1)
+    gap = jnp.maximum(jnp.maximum(lo - x, x - hi), 0.0)
+    gap = jnp.minimum(gap, 2.0 * r_cut)  # empty runs (lo = +big) stay finite
+    return jnp.any(runs.inside & (jnp.sum(gap * gap, axis=-1) < r_cut * r_cut), axis=1)
 
 
 def suggest_wall_capacity(q_points, walls, *, grid: Grid, r_cut: float, margin: float = 2.0):
     """Host-side (cell_cap, rows_cap, k_cap) for build_wall_table: the exact wall
-    particles per cell (walls do not move), and the rows that may have wall partners
+    particles per run (walls do not move), and the rows that may have wall partners
     and the partners per row now, with a margin (rows: ``margin``, and at least a
     quarter of the rows in 2D, half in 3D; partners: 1.3)."""
     w = np.asarray(walls, float)
     q = np.asarray(q_points, float)
-    cell_cap = int(np.bincount(np.ravel_multi_index(_host_cells(w, grid).T, grid.shape)).max())
+    cell_cap = _host_run_max(w, grid)
     k = _max_within(q, w, r_cut)
     qj, wj = jnp.asarray(q), jnp.asarray(w)
-    near = _near_walls(qj, wj, grid, *_around(qj, grid), r_cut)  # the test the build uses
+    near = _near_walls(qj, wj, grid, _runs(qj, grid), r_cut)  # the test the build uses
     # Water spreading along a face brings rows near it that are not near it now, and an
     # overflow costs a re-run. In the 2D dam break (nx 10-40) the rows near a wall grew
     # 1.7 x from rest to t = 0.3 s (bed, then far wall): hence margin 2, and at least a

@@ -103,11 +103,14 @@ def preset(model: str, **overrides) -> Physics:
 
 @dataclasses.dataclass(frozen=True)
 class Grid:
-    """Static cell-list geometry: origin lo (m), cell side (m), cells per axis."""
+    """Static cell-list geometry: origin lo (m), cell side (m), cells per axis, and the
+    reach: the cells on each side of a query's own that hold its neighbours (the cell
+    side is at least r_cut / reach)."""
 
     lo: tuple[float, ...]
     cell: float
     shape: tuple[int, ...]
+    reach: int = 1
 
     @property
     def n_cells(self) -> int:

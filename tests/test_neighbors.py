@@ -12,8 +12,8 @@ from jaxsph.neighbors import (
     NEIGHBOR_OVERFLOW,
     WALL_NEIGHBOR_OVERFLOW,
     WALL_ROWS_OVERFLOW,
-    _around,
     _near_walls,
+    _runs,
     brute_force,
     build_table,
     build_wall_table,
@@ -29,8 +29,8 @@ def _table_sets(tab, n):
     return [set(idx[i][mask[i]].tolist()) for i in range(n)]
 
 
-@pytest.mark.parametrize("dim,seed", [(2, 0), (2, 1), (3, 2)])
-def test_cell_list_equals_brute_force(dim, seed):
+@pytest.mark.parametrize("dim,seed,reach", [(2, 0, 1), (2, 1, 2), (3, 2, 1), (3, 3, 2)])
+def test_cell_list_equals_brute_force(dim, seed, reach):
     rng = np.random.default_rng(seed)
     n_q = 300
     pts = rng.uniform(0, 1, (n_q, dim))
@@ -41,7 +41,7 @@ def test_cell_list_equals_brute_force(dim, seed):
     outside = rng.uniform(1.2, 1.5, (10, dim))
     allp = np.concatenate([pts, clump, wall, outside])
     r_cut = 0.09
-    grid = make_grid([0.0] * dim, [1.0] * dim, r_cut)
+    grid = make_grid([0.0] * dim, [1.0] * dim, r_cut, reach=reach)
     cell_cap, k_cap = suggest_capacity(allp, n_q + 60, grid=grid, r_cut=r_cut, margin=1.0)
     tab = build_table(
         jnp.asarray(allp), n_q + 60, grid=grid, r_cut=r_cut, cell_cap=cell_cap, k_cap=k_cap
@@ -62,8 +62,8 @@ def test_overflow_is_flagged():
     assert int(np.max(tab.count)) == 99  # the true count is reported, not the capped one
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-def test_wall_table_equals_brute_force_and_flags_overflow(dim):
+@pytest.mark.parametrize("dim,reach", [(2, 1), (2, 2), (3, 2)])
+def test_wall_table_equals_brute_force_and_flags_overflow(dim, reach):
     rng = np.random.default_rng(4 + dim)
     q = rng.uniform(0, 1, (400, dim))
     # Walls: the face x = 0 and the face y = 0, at half the spacing of the queries.
@@ -72,7 +72,7 @@ def test_wall_table_equals_brute_force_and_flags_overflow(dim):
     bed = np.stack([line, np.zeros(60)] + [np.full(60, 0.5)] * (dim - 2), 1)
     walls = np.concatenate([walls, bed])
     r_cut = 0.09
-    grid = make_grid([-0.1] * dim, [1.1] * dim, r_cut)
+    grid = make_grid([-0.1] * dim, [1.1] * dim, r_cut, reach=reach)
     wc, rows_cap, kw = suggest_wall_capacity(q, walls, grid=grid, r_cut=r_cut, margin=1.0)
     rows, index, mask, flags = build_wall_table(
         jnp.asarray(q), jnp.asarray(walls), grid=grid, r_cut=r_cut, cell_cap=wc,
@@ -89,7 +89,7 @@ def test_wall_table_equals_brute_force_and_flags_overflow(dim):
     assert n_near <= rows_cap
     # The near test (the one the build uses) keeps far rows out.
     qj = jnp.asarray(q)
-    near = _near_walls(qj, jnp.asarray(walls), grid, *_around(qj, grid), r_cut)
+    near = _near_walls(qj, jnp.asarray(walls), grid, _runs(qj, grid), r_cut)
     assert n_near <= int(near.sum()) <= 1.2 * n_near
     kw_args = dict(grid=grid, r_cut=r_cut, cell_cap=wc)
     f = build_wall_table(jnp.asarray(q), jnp.asarray(walls), rows_cap=n_near // 2, k_cap=kw,

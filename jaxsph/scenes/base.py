@@ -16,6 +16,12 @@ from jaxsph.state import Config, Params, Physics, State, image_sets, make_params
 
 H_OVER_DX = 1.3  # [decision] PHYSICS.md: the paper does not give h / dx
 SKIN_OVER_H = 0.5
+#: Cells of side r_list / reach, by dimension (neighbors.make_grid). In 2D, reach 2
+#: scans 5 runs of 5 half-cells (2D nx = 40 at t = 0.1 s: 120 candidates a row, build
+#: 5.1 ms) instead of 3 runs of 3 cells (150, 6.6 ms); in the 3D slab the two tie
+#: (1575 against 1746 candidates, 75 against 79 ms a build) and reach 2's smaller
+#: runs outgrew their first capacity, so 3D keeps reach 1.
+CELL_REACH = {2: 2, 3: 1}
 # [decision] Monaghan-Kajtar K = g H0 = 0.005 c0^2 (PHYSICS.md: of order g H0).
 WALL_K_OVER_C2 = 0.0075
 
@@ -126,7 +132,7 @@ def assemble(
     defaults = dict(wall_k=WALL_K_OVER_C2 * c0**2, k_visc=k_visc)
     defaults.update(params or {})
     prm: Params = make_params(dtype=dtype, **defaults)
-    grid = make_grid(box_lo, box_hi, 2.0 * h + skin)
+    grid = make_grid(box_lo, box_hi, 2.0 * h + skin, reach=CELL_REACH[dim])
     proto = Config(
         dim=dim,
         dx=dx,
