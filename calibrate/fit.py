@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from calibrate.loss import BOUNDS, FIT_NAMES, Problem, adapt_scene, value_and_grad
+from calibrate.loss import BOUNDS, FIT_NAMES, Adaptive, Problem, value_and_grad
 
 #: Typical size of each optimised variable: the optimiser works in units of these.
 SCALES = {"cs": 0.05, "eps": 0.1, "t0": 0.02}
@@ -140,26 +140,20 @@ def fit(
         )
     dtype = problem.scene.dtype
     u = {k: jnp.asarray(theta0[k] / SCALES[k], dtype) for k in free}
-    vg = value_and_grad(problem) if estimator == "ad" else None
-    forward = _member_losses(problem) if estimator == "values" else None
+    if estimator == "ad":
+        vg = Adaptive(value_and_grad, problem, flags=lambda out: out[0][1]["flags"])
+    else:
+        forward = Adaptive(_member_losses, problem, flags=lambda out: out[1]["flags"])
 
     def evaluate_values(theta):
         """evaluate_ad() for the values estimator: the members in one vmapped forward call."""
-        nonlocal problem, forward
         cs = np.abs(float(theta["cs"]) + smooth * xi)  # reflected: L is even in C_S
-        while True:
-            vals, aux = forward(jnp.asarray(cs, dtype))
-            new = adapt_scene(problem.scene, aux["flags"])
-            if new is None:
-                break
-            problem = dataclasses.replace(problem, scene=new)
-            forward = _member_losses(problem)
+        vals, aux = forward(jnp.asarray(cs, dtype))
         loss, g = smoothed_from_values(vals, xi, wts, smooth)
         return loss, {"cs": g}, float(np.dot(wts, np.asarray(aux["t0"]))), list(map(float, vals))
 
     def evaluate_ad(theta):
         """(loss, gradients, t0, member losses), smoothed over the ensemble."""
-        nonlocal problem, vg
         loss, grads, t0s, each = 0.0, {k: 0.0 for k in free}, [], []
         for x, w in zip(xi, wts, strict=True):
             th = dict(theta)
@@ -169,10 +163,6 @@ def fit(
                 sign = -1.0 if c < 0 else 1.0
                 th["cs"] = jnp.asarray(abs(c), dtype)
             (val, aux), g = vg(th)
-            while (new := adapt_scene(problem.scene, aux["flags"])) is not None:
-                problem = dataclasses.replace(problem, scene=new)
-                vg = value_and_grad(problem)
-                (val, aux), g = vg(th)
             each.append(float(val))
             loss += w * float(val)
             for k in free:

@@ -173,6 +173,29 @@ def run_adapting(fn, problem_or_scene, *args, log=None):
         p = dataclasses.replace(p, scene=new) if isinstance(p, Problem) else new
 
 
+class Adaptive:
+    """A compiled function of a Problem that follows the driver's capacity growth.
+
+    ``Adaptive(build, problem, flags)(*args)`` calls ``build(problem)(*args)``; while
+    ``flags(output)`` reports an overflow it adapts the scene (adapt_scene), builds
+    the function again for the new problem (a recompile) and repeats the call. The
+    built function is kept for later calls, so a fit compiles once per scene.
+    """
+
+    def __init__(self, build, problem: Problem, flags):
+        self.build, self.problem, self.flags = build, problem, flags
+        self.fn = build(problem)
+
+    def __call__(self, *args):
+        while True:
+            out = self.fn(*args)
+            new = adapt_scene(self.problem.scene, self.flags(out))
+            if new is None:
+                return out
+            self.problem = dataclasses.replace(self.problem, scene=new)
+            self.fn = self.build(self.problem)
+
+
 def checked_front_history(problem: Problem, params):
     """front_history, re-run with an adapted scene while the neighbour list overflows.
 

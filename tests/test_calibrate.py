@@ -143,3 +143,26 @@ def test_profile_forward_only_matches_the_profile_with_gradients(tmp_path):
     np.testing.assert_allclose(runs["forward"]["t0"], runs["grad"]["t0"], atol=1e-9)
     assert runs["forward"]["grad"] is None and all(np.isfinite(runs["grad"]["grad"]))
     assert all(0.0 <= t <= 0.05 for t in runs["grad"]["t0"])
+
+
+def test_adaptive_rebuilds_for_a_grown_scene_and_keeps_the_result():
+    """A fit's compiled function is rebuilt (and its call repeated) while its output
+    reports an overflow, and kept once the flags are clean."""
+    import dataclasses
+
+    from calibrate.loss import Adaptive, Problem
+    from jaxsph.neighbors import NEIGHBOR_OVERFLOW
+    from jaxsph.scenes import dam_break
+
+    scene = dam_break(nx=6)
+    tight = dataclasses.replace(scene, config=scene.config.replace(k_cap=8))
+    built = []
+
+    def build(pb):
+        built.append(pb.scene.config.k_cap)
+        return lambda: pb.scene.config.k_cap
+
+    f = Adaptive(build, Problem(scene=tight, data=data.load("koshizuka-oka-1996")),
+                 flags=lambda k: NEIGHBOR_OVERFLOW if k < 20 else 0)  # fmt: skip
+    assert f() == 24 and built == [8, 12, 17, 24]  # k_cap -> ceil(1.3 k) + 1
+    assert f() == 24 and built == [8, 12, 17, 24] and f.problem.scene.config.k_cap == 24
