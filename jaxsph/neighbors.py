@@ -99,15 +99,14 @@ def _ravel(c, shape):
 def _window(values, grid: Grid, op, fill):
     """(n_cells, ...) per-cell values reduced by ``op`` over each cell's run: the cells
     within ``reach`` of it along the last axis (past the grid edge: ``fill``)."""
-    r = grid.reach
+    r, n, axis = grid.reach, grid.shape[-1], len(grid.shape) - 1
     a = values.reshape(grid.shape + values.shape[1:])
     pad = [(0, 0)] * a.ndim
-    pad[len(grid.shape) - 1] = (r, r)
+    pad[axis] = (r, r)
     a = jnp.pad(a, pad, constant_values=fill)
-    n = grid.shape[-1]
-    out = a[..., 0:n] if values.ndim == 1 else a[..., 0:n, :]
+    out = jax.lax.slice_in_dim(a, 0, n, axis=axis)
     for k in range(1, 2 * r + 1):
-        out = op(out, a[..., k : k + n] if values.ndim == 1 else a[..., k : k + n, :])
+        out = op(out, jax.lax.slice_in_dim(a, k, k + n, axis=axis))
     return out.reshape(values.shape)
 
 
