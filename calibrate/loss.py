@@ -160,21 +160,9 @@ def adapt_scene(scene: Scene, flags, log=None) -> Scene | None:
     return dataclasses.replace(scene, config=config)
 
 
-def run_adapting(fn, problem_or_scene, *args, log=None):
-    """Call fn(p, *args) -> (result, flags), re-running with an adapted scene while the
-    neighbour list overflows. p is a Problem or a Scene. Returns (result, p)."""
-    p = problem_or_scene
-    while True:
-        out, flags = fn(p, *args)
-        scene = p.scene if isinstance(p, Problem) else p
-        new = adapt_scene(scene, flags, log)
-        if new is None:
-            return out, p
-        p = dataclasses.replace(p, scene=new) if isinstance(p, Problem) else new
-
-
 class Adaptive:
-    """A compiled function of a Problem that follows the driver's capacity growth.
+    """A compiled function of a Problem (or a Scene) that follows the driver's
+    capacity growth.
 
     ``Adaptive(build, problem, flags)(*args)`` calls ``build(problem)(*args)``; while
     ``flags(output)`` reports an overflow it adapts the scene (adapt_scene), builds
@@ -182,18 +170,27 @@ class Adaptive:
     built function is kept for later calls, so a fit compiles once per scene.
     """
 
-    def __init__(self, build, problem: Problem, flags):
-        self.build, self.problem, self.flags = build, problem, flags
+    def __init__(self, build, problem, flags, log=None):
+        self.build, self.problem, self.flags, self.log = build, problem, flags, log
         self.fn = build(problem)
 
     def __call__(self, *args):
         while True:
             out = self.fn(*args)
-            new = adapt_scene(self.problem.scene, self.flags(out))
+            p = self.problem
+            new = adapt_scene(p.scene if isinstance(p, Problem) else p, self.flags(out), self.log)
             if new is None:
                 return out
-            self.problem = dataclasses.replace(self.problem, scene=new)
+            self.problem = dataclasses.replace(p, scene=new) if isinstance(p, Problem) else new
             self.fn = self.build(self.problem)
+
+
+def run_adapting(fn, problem_or_scene, *args, log=None):
+    """Call fn(p, *args) -> (result, flags), re-running with an adapted scene while the
+    neighbour list overflows. p is a Problem or a Scene. Returns (result, p)."""
+    run = Adaptive(lambda p: lambda *a: fn(p, *a), problem_or_scene, lambda out: out[1], log)
+    out, _ = run(*args)
+    return out, run.problem
 
 
 def checked_front_history(problem: Problem, params):
