@@ -122,15 +122,16 @@ def run_row(spec: dict) -> dict:
     row.update(
         n_fluid=c.n_fluid, n_wall=c.n_wall, n_ghost=c.n_ghost, steps=steps, dt=c.dt,
         k_cap=res.scene.config.k_cap, neighbours_within_2h=within,
-        rebuild_every=res.scene.config.rebuild_every,
+        # Table builds (re-run chunks included) per step kept.
+        n_builds=res.n_builds, steps_per_build=steps / max(res.n_builds, 1),
         compile_s=res.compile_s, run_s=res.run_s,
         particle_steps_per_s=c.n_fluid * steps / res.run_s,
         # Two rate evaluations per step, each over every real pair within 2h.
         interactions_per_s=2 * c.n_fluid * within * steps / res.run_s,
         slots_per_s=2 * c.n_fluid * res.scene.config.k_cap * steps / res.run_s,
         front_rms_dz=rms, front_rms_dz_shifted=rms_s, best_shift_s=shift,
-        # What the driver changed on the way (capacity grown, rebuild interval halved or
-        # restored): each re-runs a chunk, and that time is in run_s.
+        # What the driver changed on the way (a capacity grown, a chunk rebuilt before
+        # every step after a broken skin): each re-runs a chunk, and that time is in run_s.
         reruns=res.reruns, log=res.log,
     )  # fmt: skip
     limit = gather_limit(c.n_fluid, res.scene.config.k_cap, c.dim, sc.dtype)
@@ -193,7 +194,7 @@ COLUMNS = [
     ("dim", "{}"), ("nx", "{}"), ("model", "{}"), ("precision", "{}"), ("n_fluid", "{}"),
     ("t_end", "{}"), ("steps", "{}"), ("compile_s", "{:.1f}"), ("run_s", "{:.1f}"),
     ("particle_steps_per_s", "{:.3g}"), ("interactions_per_s", "{:.3g}"),
-    ("fraction_of_gather_limit", "{:.2f}"), ("rebuild_every", "{}"), ("reruns", "{}"),
+    ("fraction_of_gather_limit", "{:.2f}"), ("steps_per_build", "{:.1f}"), ("reruns", "{}"),
     ("peak_rss_mb", "{:.0f}"),
     ("front_rms_dz", "{:.3f}"), ("front_rms_dz_shifted", "{:.3f}"), ("grad_over_forward", "{:.2f}"),
 ]  # fmt: skip

@@ -1,9 +1,9 @@
 """The host loop: the only impure part of jaxsph.
 
-It runs the compiled rollout chunk by chunk, and between chunks it
+It runs the compiled forward run (integrate.advance, which rebuilds the neighbour
+table only when the skin needs it) chunk by chunk, and between chunks it
 * handles neighbour-list overflow (grow the capacity, recompile, re-run the chunk) and
-  a broken skin (halve the rebuild interval, re-run), saying so in the log; once the
-  fast phase has passed it tries the longer interval again (see ``simulate``);
+  a broken skin (re-run the chunk rebuilding before every step), saying so in the log;
 * stops with a message naming step, time, particle and quantity when a value is not
   finite or a particle has left the tank;
 * appends the front history and a frame to the HDF5 writer, if one is given.
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.integrate import rollout
+from jaxsph import integrate
 from jaxsph.neighbors import (
     CELL_OVERFLOW,
     GHOST_OVERFLOW,
@@ -59,7 +59,8 @@ class RunResult:
     run_s: float
     log: list[str]
     frames: list[dict] = dataclasses.field(default_factory=list)
-    reruns: int = 0  # chunks run again after an overflow or a failed longer interval
+    reruns: int = 0  # chunks run again after an overflow or a broken skin
+    n_builds: int = 0  # neighbour-table builds, re-run chunks included
 
     @property
     def particle_steps_per_s(self) -> float:
@@ -101,11 +102,6 @@ def _grow(config: Config, flags: int) -> tuple[Config, str]:
         raise SimulationError("skin exceeded with a rebuild every step: dt is too large")
     return new, f"skin exceeded: rebuild every {config.rebuild_every} -> {new.rebuild_every} steps"
 
-
-#: After a skin event, chunks to run at the shorter rebuild interval before trying a
-#: longer one again; doubled after each failed try, so failed tries (each re-runs a
-#: chunk) stay a small fraction of the run.
-PATIENCE = 4
 
 #: Capacities may grow to this multiple of what water near rest density can put in a
 #: run of cells ((2 reach + 1) (cell / dx)^d) or in a neighbourhood (the ball of radius
@@ -172,10 +168,11 @@ def simulate(
     keep_frames: also keep those frames in memory (RunResult.frames: dicts of t and
     fluid position, velocity, density as numpy arrays), for notebooks.
 
-    A skin event (a particle moved more than skin / 2 between rebuilds) halves the
-    rebuild interval and re-runs the chunk. Fast phases pass (the dam-break jet), so
-    after PATIENCE clean chunks the interval is doubled again, up to the scene's own;
-    a try that breaks the skin is re-run at the shorter interval and the wait doubles.
+    The neighbour table is rebuilt when a particle could otherwise move more than half
+    the skin before the next step (integrate.advance), so fast phases (the dam-break
+    jet) rebuild often and slow ones seldom. A chunk in which a particle still passed
+    half the skin is re-run rebuilding before every step; overflowing capacities grow
+    and the chunk is re-run.
     """
     if not t_end > 0:
         raise ValueError(f"t_end must be positive, not {t_end}")
@@ -189,19 +186,18 @@ def simulate(
         if log:
             log(msg)
 
-    # A chunk is a whole number of table rebuilds. The rebuild interval becomes the
-    # largest divisor of the chunk's steps not above it; where that would more than
-    # halve it (a prime step count would force a rebuild every step), the chunk is
-    # shortened to whole blocks instead, so the output interval stays <= save_every.
+    # A chunk is a whole number of observation intervals (the scene's rebuild_every
+    # steps, the front history's resolution): the largest divisor of the chunk's steps
+    # not above it; where that would more than halve it, the chunk is shortened to
+    # whole intervals instead, so the output interval stays <= save_every.
     chunk_steps = max(1, int(round(save_every / config.dt)))
-    rebuild = min(config.rebuild_every, chunk_steps)
-    divisor = _divisor(chunk_steps, rebuild)
-    if 2 * divisor >= rebuild:
-        rebuild = divisor
+    every = min(config.rebuild_every, chunk_steps)
+    divisor = _divisor(chunk_steps, every)
+    if 2 * divisor >= every:
+        every = divisor
     else:
-        chunk_steps -= chunk_steps % rebuild
-    config = config.replace(rebuild_every=rebuild)
-    preferred, patience, calm = rebuild, PATIENCE, 0
+        chunk_steps -= chunk_steps % every
+    n_obs = chunk_steps // every
     n_chunks = max(1, int(math.ceil(t_end / (chunk_steps * config.dt) - 1e-9)))
     walls = np.asarray(scene.walls)
 
@@ -227,19 +223,20 @@ def simulate(
 
     compiled: dict = {}
 
-    def runner(cfg: Config):
-        key = cfg
+    def runner(cfg: Config, every_step: bool):
+        margin = math.inf if every_step else integrate.REBUILD_MARGIN
+        key = (cfg, margin)
         if key not in compiled:
             t0 = time.perf_counter()
-            fn = jax.jit(rollout, static_argnames=("config", "n_blocks", "observe", "remat"))
-            args = (cfg, scene.params, state, scene.walls)
-            kw = dict(n_blocks=chunk_steps // cfg.rebuild_every, observe=_observe, remat=False)
-            compiled[key] = fn.lower(*args, **kw).compile()
+            fn = jax.jit(integrate.advance, static_argnames=("config", "n_obs", "obs_every",
+                                                             "observe", "margin"))  # fmt: skip
+            kw = dict(n_obs=n_obs, obs_every=every, observe=_observe, margin=margin)
+            compiled[key] = fn.lower(cfg, scene.params, state, scene.walls, **kw).compile()
             timing["compile"] += time.perf_counter() - t0
         return compiled[key]
 
     timing = {"compile": 0.0, "run": 0.0}
-    reruns = 0
+    reruns = builds = 0
     state = scene.state
     front_t, front_x = [np.zeros(1)], [np.asarray([float(hard_front(config, state))])]
     if writer is not None:
@@ -249,53 +246,43 @@ def simulate(
     step = 0
     try:
         for _ in range(n_chunks):
-            trial = None  # the interval this chunk falls back to if a longer one fails
-            if config.rebuild_every < preferred and calm >= patience:
-                longer = _divisor(chunk_steps, min(preferred, 2 * config.rebuild_every))
-                if longer > config.rebuild_every:
-                    trial, config = config.rebuild_every, config.replace(rebuild_every=longer)
+            every_step = False
             while True:
-                fn = runner(config)
+                fn = runner(config, every_step)
                 t0 = time.perf_counter()
-                new, (fx, vmax), flags = fn(scene.params, state, scene.walls)
+                new, (fx, vmax), flags, n_builds = fn(scene.params, state, scene.walls)
                 fx = np.asarray(fx)
                 timing["run"] += time.perf_counter() - t0
-                flags = int(flags)
+                flags, builds = int(flags), builds + int(n_builds)
                 if flags == 0:
                     break
                 reruns += 1
-                if trial is not None and flags == SKIN_EXCEEDED:
-                    say(
-                        f"step {step}: rebuild every {config.rebuild_every} steps still breaks "
-                        f"the skin; back to {trial} for {2 * patience} chunks"
-                    )
-                    config = config.replace(rebuild_every=trial)
-                    trial, patience, calm = None, 2 * patience, 0
+                where = f"step {step} (t = {step * config.dt:.4f} s)"
+                if flags == SKIN_EXCEEDED:
+                    if every_step:
+                        raise SimulationError(
+                            f"{where}: a particle moved more than half the skin in one step; "
+                            "dt is too large"
+                        )
+                    every_step = True
+                    say(f"step {step}: a particle outran the skin; re-running the chunk "
+                        "with a rebuild before every step")  # fmt: skip
                     continue
-                if flags & SKIN_EXCEEDED:
-                    calm = 0
                 try:
-                    config, what = adapt(config, flags)
+                    config, what = _grow(config, flags & ~SKIN_EXCEEDED)
+                    _check_crowding(config)
                 except SimulationError as e:
-                    raise SimulationError(
-                        f"step {step} (t = {step * config.dt:.4f} s): {e}"
-                    ) from None
-                # Keep whole blocks per chunk.
-                config = config.replace(rebuild_every=_divisor(chunk_steps, config.rebuild_every))
+                    raise SimulationError(f"{where}: {e}") from None
                 say(f"step {step}: {what}; re-running the chunk")
-            if trial is not None:
-                say(f"step {step}: rebuilding every {config.rebuild_every} steps again")
-            calm += 1
-            n_blocks = chunk_steps // config.rebuild_every
-            t_blocks = (step + config.rebuild_every * np.arange(1, n_blocks + 1)) * config.dt
+            t_obs = (step + every * np.arange(1, n_obs + 1)) * config.dt
             step += chunk_steps
             t = step * config.dt
             check_state(scene, new, step=step, t=t)
             state = new
-            front_t.append(t_blocks)
+            front_t.append(t_obs)
             front_x.append(fx.astype(float))
             if writer is not None:
-                writer.add_front(t_blocks, fx)
+                writer.add_front(t_obs, fx)
             frame(state, t)
             if bar is not None:
                 bar.update(chunk_steps)
@@ -317,6 +304,7 @@ def simulate(
         log=messages,
         frames=kept,
         reruns=reruns,
+        n_builds=builds,
     )
 
 

@@ -6,6 +6,13 @@ largest displacement since the build and flags SKIN_EXCEEDED when it passes half
 skin. Blocks are grouped into checkpointed chunks and every step is checkpointed, so
 reverse-mode memory grows like (blocks / chunk + chunk + rebuild_every) states plus one
 step's residuals, not with the number of steps.
+
+``advance`` is the forward-only run the driver uses: the table is carried from step to
+step and rebuilt only when a particle could pass half the skin before the next one
+(2D nx = 40 `sph` to t = 0.3 s: one build every 7.8 steps instead of every 5, then 2
+after the impact broke the skin and re-ran a chunk; 0.93 against 0.71 M
+particle-steps/s). Gradients and vmapped ensembles keep the fixed blocks of
+``rollout``.
 """
 
 from __future__ import annotations
@@ -96,28 +103,109 @@ def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=N
     )
 
 
-def block(config: Config, params: Params, state: State, walls, remat: bool = True):
-    """Rebuild the table, then take ``rebuild_every`` steps. Returns (state, flags)."""
+def _table(config: Config, state: State, walls) -> Table:
+    """The neighbour table of ``state``'s rows (this shard's, inside a sharded run)."""
     full = _full(config, jax.lax.stop_gradient(state))
     n_rows = state.position.shape[0]
     start = jax.lax.axis_index(AXIS) * n_rows if _sharded(config) else 0
-    table = neighbor_table(config, full, walls, query_start=start, n_query=n_rows)
+    return neighbor_table(config, full, walls, query_start=start, n_query=n_rows)
+
+
+def _global_max(config: Config, x):
+    return jax.lax.pmax(x, AXIS) if _sharded(config) else x
+
+
+def _max_norm2(a):
+    return jnp.max(jnp.sum(a * a, axis=-1))
+
+
+def block(config: Config, params: Params, state: State, walls, remat: bool = True):
+    """Rebuild the table, then take ``rebuild_every`` steps. Returns (state, flags)."""
+    table = _table(config, state, walls)
     x0 = jax.lax.stop_gradient(state.position)
 
     def body(carry, _):
         s, dmax = carry
         s = pc_step(config, params, s, walls, table)
-        disp = jnp.max(jnp.sum((jax.lax.stop_gradient(s.position) - x0) ** 2, axis=-1))
+        disp = _max_norm2(jax.lax.stop_gradient(s.position) - x0)
         return (s, jnp.maximum(dmax, disp)), None
 
     body = jax.checkpoint(body) if remat else body
     zero = jnp.zeros_like(x0[0, 0])  # derived from the rows, so it is per-shard too
     (state, dmax2), _ = jax.lax.scan(body, (state, zero), None, length=config.rebuild_every)
     skin = jnp.where(dmax2 > (0.5 * config.skin) ** 2, SKIN_EXCEEDED, 0)
-    flags = (table.flags | skin).astype(jnp.int32)
-    if _sharded(config):
-        flags = jax.lax.pmax(flags, AXIS)
+    flags = _global_max(config, (table.flags | skin).astype(jnp.int32))
     return state, flags
+
+
+#: advance() rebuilds the table before a step when the largest displacement since the
+#: last build plus REBUILD_MARGIN times the largest displacement one step can make
+#: (dt |v|max, or the last step's, whichever is larger) would pass half the skin. A
+#: step's displacement is dt times the XSPH velocity at the midpoint, which differs
+#: from dt |v| by the XSPH correction (at most eps |v_ab|) and dt / 2 times the
+#: acceleration: a margin of 2 covers both on the cases here, and a step that still
+#: outruns it is caught exactly (SKIN_EXCEEDED).
+REBUILD_MARGIN = 2.0
+
+
+def advance(
+    config: Config,
+    params: Params,
+    state: State,
+    walls,
+    n_obs: int,
+    obs_every: int,
+    observe: Observe | None = None,
+    margin: float = REBUILD_MARGIN,
+):
+    """Advance ``n_obs * obs_every`` steps, rebuilding the table only when needed.
+
+    The forward-only counterpart of ``rollout``, for the driver: the table is carried
+    from step to step and rebuilt (``lax.cond``) when a particle could otherwise move
+    more than half the skin since the last build (see REBUILD_MARGIN), or before every
+    step with ``margin = math.inf``. After each step the exact test runs as in ``rollout``:
+    SKIN_EXCEEDED is set when some particle did pass half the skin.
+
+    Returns (final state, observations after every obs_every steps (n_obs, ...),
+    flags, number of table builds). Not for ``jax.grad`` (the carried table would be
+    stored at every step) nor for ``jax.vmap`` (a batched condition runs both branches):
+    use ``rollout`` there. config, n_obs, obs_every, observe and margin are static.
+    """
+    limit = 0.5 * config.skin
+
+    def build(s):
+        return _table(config, s, walls), s.position
+
+    def step(carry, _):
+        s, table, x0, last2, n_builds, flags = carry
+        if margin == math.inf:
+            need = jnp.asarray(True)
+        else:
+            d = jnp.sqrt(_global_max(config, _max_norm2(s.position - x0)))
+            move2 = jnp.maximum(last2, config.dt**2 * _max_norm2(s.velocity))
+            u = jnp.sqrt(_global_max(config, move2))
+            need = d + margin * u > limit
+        table, x0 = jax.lax.cond(need, build, lambda _: (table, x0), s)
+        new = pc_step(config, params, s, walls, table)
+        last2 = _max_norm2(new.position - s.position)
+        out = _global_max(config, _max_norm2(new.position - x0)) > limit**2
+        flags = flags | table.flags | jnp.where(out, SKIN_EXCEEDED, 0)
+        return (new, table, x0, last2, n_builds + need.astype(jnp.int32), flags), None
+
+    def one(carry, _):
+        carry, _ = jax.lax.scan(step, carry, None, length=obs_every)
+        obs = observe(config, _full(config, carry[0])) if observe is not None else None
+        return carry, obs
+
+    def scan(params, state, walls):
+        table = _table(config, state, walls)
+        zero = jnp.zeros_like(state.position[0, 0])
+        carry = (state, table, state.position, zero, jnp.int32(1), jnp.int32(0))
+        (state, table, _, _, n_builds, flags), obs = jax.lax.scan(one, carry, None, length=n_obs)
+        flags = _global_max(config, (flags | table.flags).astype(jnp.int32))
+        return state, obs, flags, n_builds
+
+    return _on_mesh(config, scan, (P(), P()))(params, state, walls)
 
 
 def _chunk_size(n: int) -> int:
@@ -172,20 +260,26 @@ def rollout(
         obs = jax.tree.map(lambda a: a.reshape((n_blocks,) + a.shape[2:]), obs)
         return state, obs, flags
 
+    return _on_mesh(config, scan, (P(),))(params, state, walls)
+
+
+def _on_mesh(config: Config, scan, extra_out):
+    """``scan(params, state, walls) -> (state, *replicated)`` as is, or with
+    config.shards > 1 under shard_map: each device owns a block of fluid rows."""
     if not _sharded(config):
-        return scan(params, state, walls)
+        return scan
     mesh = jax.sharding.Mesh(np.asarray(jax.devices()[: config.shards]), (AXIS,))
     rows = P(AXIS)
-    fn = jax.shard_map(
+    return jax.shard_map(
         scan,
         mesh=mesh,
         in_specs=(P(), State(rows, rows, rows), P()),
-        out_specs=(State(rows, rows, rows), P(), P()),
-        # Observations and flags are computed from all-gathered or pmax-reduced values,
-        # so they are replicated; the checker cannot see through all_gather.
+        out_specs=(State(rows, rows, rows), P()) + tuple(extra_out),
+        # Observations, flags and counts are computed from all-gathered or
+        # pmax-reduced values, so they are replicated; the checker cannot see
+        # through all_gather.
         check_vma=False,
     )
-    return fn(params, state, walls)
 
 
 def stable_dt(config: Config, params: Params, *, v_max: float = 0.0, nu_t_max: float = 0.0):

@@ -1,6 +1,7 @@
 """The cell list finds exactly the brute-force neighbours, and overflow is never silent."""
 
 import dataclasses
+import math
 
 import jax.numpy as jnp
 import numpy as np
@@ -114,22 +115,24 @@ def test_driver_grows_capacity_and_matches_a_roomy_run():
     np.testing.assert_allclose(res.state.position, roomy.state.position, atol=1e-12)
 
 
-def test_skin_event_halves_the_interval_tries_it_again_and_stays_exact(monkeypatch):
-    """A table reused for 20 steps is broken by the dam-break jet: the chunk is re-run
-    at 10, the driver later tries 20 again (PATIENCE = 1 here) and re-runs that chunk
-    when it fails. The result must equal a run that rebuilds every step."""
-    import jaxsph.driver as driver
+def test_tables_rebuilt_on_demand_equal_a_rebuild_before_every_step(monkeypatch):
+    """The driver rebuilds the table only when a particle could pass half the skin
+    (integrate.advance). Through the dam-break jet, the result must equal a run that
+    rebuilds before every step, with far fewer builds; and with a margin that never
+    rebuilds, every broken chunk is caught and re-run, again with the same result."""
+    import jaxsph.integrate as integrate
 
-    monkeypatch.setattr(driver, "PATIENCE", 1)
     scene = dam_break(nx=6, precision="float64", dt=2e-4)
 
-    def run(every):
-        sc = dataclasses.replace(scene, config=scene.config.replace(rebuild_every=every))
-        return simulate(sc, t_end=0.24, save_every=0.004)
+    def run(margin):
+        monkeypatch.setattr(integrate, "REBUILD_MARGIN", margin)
+        return simulate(scene, t_end=0.24, save_every=0.004)
 
-    res, ref = run(20), run(1)
-    assert any("skin exceeded: rebuild every 20 -> 10" in m for m in res.log)
-    assert any("still breaks the skin" in m or "again" in m for m in res.log)
-    np.testing.assert_allclose(res.state.position, ref.state.position, atol=1e-10)
-    assert res.front_t[-1] == pytest.approx(ref.front_t[-1])
-    assert res.front_x[-1] == pytest.approx(ref.front_x[-1], abs=1e-10)
+    res, ref, broken = run(2.0), run(math.inf), run(-1e9)
+    assert res.n_steps == ref.n_steps == broken.n_steps == 1200
+    assert ref.n_builds > ref.n_steps and res.n_builds < ref.n_steps / 4
+    assert res.reruns == ref.reruns == 0 and not res.log
+    assert broken.reruns > 0 and all("outran the skin" in m for m in broken.log)
+    for other in (res, broken):
+        np.testing.assert_allclose(other.state.position, ref.state.position, atol=1e-10)
+        np.testing.assert_allclose(other.front_x, ref.front_x, atol=1e-10)

@@ -1,4 +1,5 @@
-"""The sharded rollout (shard_map over particle rows) equals the single-device one."""
+"""The sharded rollout and forward run (shard_map over particle rows) equal the
+single-device ones."""
 
 import os
 import subprocess
@@ -10,7 +11,7 @@ os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
-from jaxsph.integrate import rollout
+from jaxsph.integrate import advance, rollout
 from jaxsph.scenes import dam_break
 from jaxsph.scenes.base import shard
 from calibrate.front import make_observer
@@ -26,11 +27,18 @@ assert np.abs(np.asarray(fa) - np.asarray(fb)).max() < 1e-12
 g = jax.grad(lambda cs, s: f(s.config, s.params._replace(cs=cs), s.state, s.walls,
              n_blocks=10, observe=obs)[1][-1], argnums=0)
 assert abs(float(g(sc.params.cs, sc)) - float(g(s2.params.cs, s2))) < 1e-10
+# The forward run that rebuilds on demand: the same builds (the condition is global).
+h = jax.jit(advance, static_argnames=("config", "n_obs", "obs_every", "observe", "margin"))
+c, hc, fc, nc = h(sc.config, sc.params, sc.state, sc.walls, n_obs=60, obs_every=5, observe=obs)
+d, hd, fd, nd = h(s2.config, s2.params, s2.state, s2.walls, n_obs=60, obs_every=5, observe=obs)
+assert int(fc) == int(fd) == 0 and int(nc) == int(nd) > 1
+assert np.abs(np.asarray(c.position) - np.asarray(d.position)).max() < 1e-12
+assert np.abs(np.asarray(hc) - np.asarray(hd)).max() < 1e-12
 print("ok")
 """
 
 
-def test_sharded_rollout_and_gradient_equal_single_device():
+def test_sharded_runs_and_gradient_equal_single_device():
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
