@@ -36,8 +36,12 @@ class Rates(NamedTuple):
 
 
 def pressure(config: Config, density):
-    """Tait equation of state (eq. 22): p = B ((rho / rho0)^gamma - 1), in Pa."""
-    return config.B * ((density / config.rho0) ** config.gamma - 1.0)
+    """Tait equation of state (eq. 22): p = B ((rho / rho0)^gamma - 1), in Pa.
+
+    An integer gamma (7) is raised by multiplications, not exp(gamma log x): XLA fuses
+    the equation of state into the partners' gather, so it runs once per table slot."""
+    gamma = int(config.gamma) if float(config.gamma).is_integer() else config.gamma
+    return config.B * ((density / config.rho0) ** gamma - 1.0)
 
 
 def _dot(a: Vec, b: Vec):
