@@ -173,17 +173,47 @@ def _candidates(cells: _Cells, runs: _Runs, cap: int):
 
 
 def _compact(cand, ok, k_cap: int, fill):
-    """The accepted candidates of each row in its first k_cap columns: (index, mask,
-    count before truncation). Empty columns hold ``fill`` (Nq,); the rest go to a
-    discard column k_cap that is dropped."""
-    n = cand.shape[0]
-    rows = jnp.arange(n, dtype=jnp.int32)
-    count = jnp.sum(ok, axis=1, dtype=jnp.int32)
-    col = jnp.cumsum(ok, axis=1) - 1
-    col = jnp.where(ok & (col < k_cap), col, k_cap)
-    index = jnp.broadcast_to(fill[:, None], (n, k_cap + 1)).astype(jnp.int32)
-    index = index.at[rows[:, None], col].set(cand)[:, :k_cap]
-    mask = jnp.arange(k_cap)[None, :] < jnp.minimum(count, k_cap)[:, None]
+    """The accepted candidates of each row in its first k_cap columns, in order: (index,
+    mask, count before truncation). Empty columns hold ``fill`` (Nq,).
+
+    Without a prefix sum over the candidates or a scatter (XLA's CPU backend runs the
+    row cumsum as a reduce-window and the scatter one element at a time: 1.9 ms for
+    3200 x 120 candidates, 63 ms for the 3D slab's 3200 x 1746): the accepted flags
+    are packed into 32-bit words, and each output slot k finds its word by a binary
+    search on the words' running bit counts, then its bit by a binary search on the
+    bit counts below it (0.75 and 21 ms).
+    """
+    n, c = cand.shape
+    n_words = -(-c // 32)
+    row0 = jnp.arange(n, dtype=jnp.int32)[:, None]
+
+    def take(a, i):  # a[row, i[row, k]]: one flat gather
+        return a.reshape(-1)[i + row0 * a.shape[1]]
+
+    okp = jnp.pad(ok, ((0, 0), (0, 32 * n_words - c))).reshape(n, n_words, 32)
+    bit = jnp.uint32(1) << jnp.arange(32, dtype=jnp.uint32)
+    words = jnp.sum(jnp.where(okp, bit, jnp.uint32(0)), axis=2, dtype=jnp.uint32)
+    per_word = jax.lax.population_count(words).astype(jnp.int32)
+    upto = jnp.cumsum(per_word, axis=1)  # accepted in words 0..w
+    count = upto[:, -1]
+    k = jnp.broadcast_to(jnp.arange(k_cap, dtype=jnp.int32), (n, k_cap))
+    # The word of slot k: the number of words with upto <= k.
+    lo, hi = jnp.zeros_like(k), jnp.full_like(k, n_words)
+    for _ in range(n_words.bit_length()):
+        mid = (lo + hi) // 2
+        go = (mid < n_words) & (take(upto, jnp.minimum(mid, n_words - 1)) <= k)
+        lo, hi = jnp.where(go, mid + 1, lo), jnp.where(go, hi, mid)
+    w = jnp.minimum(lo, n_words - 1)
+    x = take(words, w)
+    m = k - take(upto, w) + take(per_word, w)  # slot k is bit number m of word w
+    # Its position: the largest p with popcount(x & (2^p - 1)) <= m.
+    p = jnp.zeros_like(k)
+    for step in (16, 8, 4, 2, 1):
+        t = p + step
+        below = jax.lax.population_count(x & ((jnp.uint32(1) << t.astype(jnp.uint32)) - 1))
+        p = jnp.where(below.astype(jnp.int32) <= m, t, p)
+    mask = k < jnp.minimum(count, k_cap)[:, None]
+    index = jnp.where(mask, take(cand, jnp.minimum(32 * w + p, c - 1)), fill[:, None])
     return index, mask, count
 
 
