@@ -245,6 +245,7 @@ def plot(rows: list[dict], path: str) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)  # the plot is redrawn after every row
 
 
 def main(a) -> int:
