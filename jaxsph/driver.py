@@ -269,8 +269,7 @@ def simulate(
                         "with a rebuild before every step")  # fmt: skip
                     continue
                 try:
-                    config, what = _grow(config, flags & ~SKIN_EXCEEDED)
-                    _check_crowding(config)
+                    config, what = adapt(config, flags & ~SKIN_EXCEEDED)
                 except SimulationError as e:
                     raise SimulationError(f"{where}: {e}") from None
                 say(f"step {step}: {what}; re-running the chunk")

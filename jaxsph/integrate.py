@@ -177,20 +177,21 @@ def advance(
         return _table(config, s, walls), s.position
 
     def step(carry, _):
-        s, table, x0, last2, n_builds, flags = carry
+        # d2: the largest squared displacement since the build (over all shards);
+        # last2: this shard's largest squared displacement in the last step.
+        s, table, x0, d2, last2, n_builds, flags = carry
         if margin == math.inf:
             need = jnp.asarray(True)
         else:
-            d = jnp.sqrt(_global_max(config, _max_norm2(s.position - x0)))
             move2 = jnp.maximum(last2, config.dt**2 * _max_norm2(s.velocity))
             u = jnp.sqrt(_global_max(config, move2))
-            need = d + margin * u > limit
+            need = jnp.sqrt(d2) + margin * u > limit
         table, x0 = jax.lax.cond(need, build, lambda _: (table, x0), s)
         new = pc_step(config, params, s, walls, table)
         last2 = _max_norm2(new.position - s.position)
-        out = _global_max(config, _max_norm2(new.position - x0)) > limit**2
-        flags = flags | table.flags | jnp.where(out, SKIN_EXCEEDED, 0)
-        return (new, table, x0, last2, n_builds + need.astype(jnp.int32), flags), None
+        d2 = _global_max(config, _max_norm2(new.position - x0))
+        flags = flags | table.flags | jnp.where(d2 > limit**2, SKIN_EXCEEDED, 0)
+        return (new, table, x0, d2, last2, n_builds + need.astype(jnp.int32), flags), None
 
     def one(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=obs_every)
@@ -200,10 +201,11 @@ def advance(
     def scan(params, state, walls):
         table = _table(config, state, walls)
         zero = jnp.zeros_like(state.position[0, 0])
-        carry = (state, table, state.position, zero, jnp.int32(1), jnp.int32(0))
-        (state, table, _, _, n_builds, flags), obs = jax.lax.scan(one, carry, None, length=n_obs)
-        flags = _global_max(config, (flags | table.flags).astype(jnp.int32))
-        return state, obs, flags, n_builds
+        carry = (state, table, state.position, zero, zero, jnp.int32(1), table.flags)
+        (state, *_, n_builds, flags), obs = jax.lax.scan(one, carry, None, length=n_obs)
+        # Every step's table and skin bits are in flags, and the skin test is global;
+        # the table's overflow bits are per shard.
+        return state, obs, _global_max(config, flags.astype(jnp.int32)), n_builds
 
     return _on_mesh(config, scan, (P(), P()))(params, state, walls)
 
