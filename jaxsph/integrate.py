@@ -3,9 +3,10 @@
 The rollout is ``lax.scan`` over *blocks*. A block rebuilds the neighbour table once
 and then takes ``config.rebuild_every`` steps with it; after each step it tracks the
 largest displacement since the build and flags SKIN_EXCEEDED when it passes half the
-skin. Blocks are grouped into checkpointed chunks and every step is checkpointed, so
-reverse-mode memory grows like (blocks / chunk + chunk + rebuild_every) states plus one
-step's residuals, not with the number of steps.
+skin. Every step is checkpointed, so the backward pass keeps each block's table and
+each step's state and recomputes one step at a time; when that would pass REMAT_BUDGET,
+blocks are grouped into checkpointed chunks as well, and memory grows like
+(blocks / chunk + chunk) blocks plus one step's residuals.
 
 ``advance`` is the forward-only run the driver uses: the table is carried from step to
 step and rebuilt only when a particle could pass half the skin before the next one
@@ -17,6 +18,7 @@ particle-steps/s). Gradients and vmapped ensembles keep the fixed blocks of
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -219,6 +221,31 @@ def _chunk_size(n: int) -> int:
     return best
 
 
+#: Reverse-mode memory, in bytes, that ``rollout`` may spend on keeping every block's
+#: table and every step's state for the backward pass. Within it, the backward pass
+#: recomputes each step once from its stored state: one forward run, then one forward
+#: and one backward per step (2D nx = 20 `les` gradient: 14.3 s against 17.7 s with
+#: chunks). Past it, blocks are grouped into checkpointed chunks of about sqrt(n_blocks),
+#: which costs one forward run more but keeps memory near sqrt(n_blocks) blocks. A
+#: vmapped rollout spends it per member.
+REMAT_BUDGET = 512 * 2**20
+
+
+def _nbytes(tree) -> int:
+    return sum(math.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(tree))
+
+
+def reverse_bytes(config: Config, params: Params, state: State, walls) -> int:
+    """Bytes that the backward pass keeps for one block when every step is checkpointed
+    (its table, its steps' states), over all shards; state holds every fluid particle.
+    Traces one block, runs none."""
+    whole = dataclasses.replace(config, shards=1)
+    residuals = jax.eval_shape(
+        lambda p, s: jax.vjp(lambda p, s: block(whole, p, s, walls), p, s)[1], params, state
+    )
+    return _nbytes(residuals)
+
+
 def rollout(
     config: Config,
     params: Params,
@@ -227,18 +254,31 @@ def rollout(
     n_blocks: int,
     observe: Observe | None = None,
     remat: bool = True,
+    budget: int = REMAT_BUDGET,
 ):
     """Advance ``n_blocks * rebuild_every`` steps.
 
     Returns (final state, observations stacked over blocks (n_blocks, ...), flags), where
     observations are ``observe(config, state)`` after each block (None if not given) and
     flags is the OR of every block's overflow bits (neighbors.CELL_OVERFLOW etc.).
-    Pure and jit/grad/vmap compatible; config, n_blocks, observe and remat are static.
+    Pure and jit/grad/vmap compatible; config, n_blocks, observe, remat and budget are
+    static.
+
+    remat: checkpoint every step, and group blocks into checkpointed chunks when the
+    backward pass would otherwise keep more than ``budget`` bytes (see REMAT_BUDGET).
+    Checkpointing a whole block instead, and keeping every residual of its steps, was
+    slower (2D nx = 10 `sph`: 3.94 against 3.74 s with chunks).
 
     With config.shards > 1 the whole scan runs under shard_map: each device owns a
     block of fluid rows, and the state is all-gathered before every rate evaluation
     (two per step) and every observation.
     """
+    inner = _chunk_size(n_blocks)
+    chunks = (
+        remat
+        and inner > 1
+        and n_blocks * reverse_bytes(config, params, state, walls) / config.shards > budget
+    )
 
     def one(carry, _):
         s, flags = carry
@@ -247,9 +287,8 @@ def rollout(
         return (s, flags | f), obs
 
     def scan(params, state, walls):
-        inner = _chunk_size(n_blocks) if remat else 1
         carry0 = (state, jnp.zeros((), jnp.int32))
-        if inner <= 1:
+        if not chunks:
             (state, flags), obs = jax.lax.scan(one, carry0, None, length=n_blocks)
             return state, obs, flags
 

@@ -1,5 +1,5 @@
 """The sharded rollout and forward run (shard_map over particle rows) equal the
-single-device ones."""
+single-device ones, and the rollout's gradient does not depend on its checkpointing."""
 
 import os
 import subprocess
@@ -16,7 +16,7 @@ from jaxsph.scenes import dam_break
 from jaxsph.scenes.base import shard
 from calibrate.front import make_observer
 sc = dam_break(nx=6, precision="float64", dt=2e-4)
-f = jax.jit(rollout, static_argnames=("config", "n_blocks", "observe", "remat"))
+f = jax.jit(rollout, static_argnames=("config", "n_blocks", "observe", "remat", "budget"))
 obs = make_observer(0.5)
 a, fa, _ = f(sc.config, sc.params, sc.state, sc.walls, n_blocks=20, observe=obs)
 s2 = shard(sc, 2)
@@ -27,6 +27,11 @@ assert np.abs(np.asarray(fa) - np.asarray(fb)).max() < 1e-12
 g = jax.grad(lambda cs, s: f(s.config, s.params._replace(cs=cs), s.state, s.walls,
              n_blocks=10, observe=obs)[1][-1], argnums=0)
 assert abs(float(g(sc.params.cs, sc)) - float(g(s2.params.cs, s2))) < 1e-10
+# With no memory budget the blocks go into checkpointed chunks: the same gradient.
+gc = jax.grad(lambda cs, s: f(s.config, s.params._replace(cs=cs), s.state, s.walls,
+              n_blocks=10, observe=obs, budget=0)[1][-1], argnums=0)
+assert abs(float(gc(sc.params.cs, sc)) - float(g(sc.params.cs, sc))) < 1e-12
+assert abs(float(gc(s2.params.cs, s2)) - float(g(sc.params.cs, sc))) < 1e-10
 # The forward run that rebuilds on demand: the same builds (the condition is global).
 h = jax.jit(advance, static_argnames=("config", "n_obs", "obs_every", "observe", "margin"))
 c, hc, fc, nc = h(sc.config, sc.params, sc.state, sc.walls, n_obs=60, obs_every=5, observe=obs)
