@@ -212,11 +212,19 @@ def markdown(rows: list[dict], mach: dict, command: str) -> str:
         sep,
     ]
     for r in rows:
+        if "error" in r:
+            continue
         cells = []
         for c, fmt in COLUMNS:
             v = r.get(c)
             cells.append("-" if v is None else fmt.format(v))
         lines.append("| " + " | ".join(cells) + " |")
+    failed = [r for r in rows if "error" in r]
+    if failed:
+        lines.append("")
+    for r in failed:
+        lines.append(f"Failed row: {r['dim']}D nx {r['nx']} {r['model']} {r['precision']}: "
+                     f"{r['error']}")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -293,7 +301,7 @@ def main(a) -> int:
                 json.dump({"machine": mach, "command": command, "rows": rows}, fh, indent=2)
         if a.markdown:
             with open(a.markdown, "w") as fh:
-                fh.write(markdown(good, mach, command))
+                fh.write(markdown(rows, mach, command))
         if a.plot and good:
             plot(good, a.plot)
     return 0
