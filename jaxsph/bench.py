@@ -49,14 +49,36 @@ def machine() -> dict:
                     break
     except OSError:
         pass
+    dev = jax.devices()
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
         "jax": jax.__version__,
         "backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
+        "devices": [str(d) for d in dev],
+        # What the rows ran on: the CPU, or the accelerator's own name (e.g. "NVIDIA
+        # H100 80GB HBM3"), so a GPU row is never read as a CPU one.
+        "accelerator": None if dev[0].platform == "cpu" else dev[0].device_kind,
         "python": platform.python_version(),
     }
+
+
+def describe(mach: dict) -> str:
+    """The machine in one line, for the Markdown report."""
+    where = f"{mach['cpu']}, {mach['cores']} cores"
+    if mach.get("accelerator"):
+        where = f"{mach['accelerator']} ({len(mach['devices'])} device(s)), host {where}"
+    return f"{where}, jax {mach['jax']} ({mach['backend']})"
+
+
+def peak_device_mb() -> float | None:
+    """Peak memory the first device's allocator has held, in MB; None where the backend
+    keeps no such count (the CPU backend: there peak_rss_mb is the figure)."""
+    import jax
+
+    stats = jax.devices()[0].memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use")
+    return None if peak is None else peak / 2**20
 
 
 def gather_limit(n: int, k: int, dim: int, dtype, repeats: int = 20) -> float:
@@ -141,6 +163,7 @@ def run_row(spec: dict) -> dict:
     if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX[spec.get("matrix", "full")]:
         row["grad_over_forward"] = grad_ratio(sc, GRAD_PARAMS[spec["model"]])
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    row["peak_device_mb"] = peak_device_mb()
     return row
 
 
@@ -195,16 +218,19 @@ COLUMNS = [
     ("t_end", "{}"), ("steps", "{}"), ("compile_s", "{:.1f}"), ("run_s", "{:.1f}"),
     ("particle_steps_per_s", "{:.3g}"), ("interactions_per_s", "{:.3g}"),
     ("fraction_of_gather_limit", "{:.2f}"), ("steps_per_build", "{:.1f}"), ("reruns", "{}"),
-    ("peak_rss_mb", "{:.0f}"),
+    ("peak_rss_mb", "{:.0f}"), ("peak_device_mb", "{:.0f}"),
     ("front_rms_dz", "{:.3f}"), ("front_rms_dz_shifted", "{:.3f}"), ("grad_over_forward", "{:.2f}"),
 ]  # fmt: skip
 
 
 def markdown(rows: list[dict], mach: dict, command: str) -> str:
-    head = "| " + " | ".join(c for c, _ in COLUMNS) + " |"
-    sep = "|" + "---|" * len(COLUMNS)
+    # A column no row fills (peak_device_mb on the CPU backend) is left out.
+    cols = [(c, f) for c, f in COLUMNS if c != "peak_device_mb"
+            or any(r.get(c) is not None for r in rows)]  # fmt: skip
+    head = "| " + " | ".join(c for c, _ in cols) + " |"
+    sep = "|" + "---|" * len(cols)
     lines = [
-        f"Machine: {mach['cpu']}, {mach['cores']} cores, jax {mach['jax']} ({mach['backend']}).",
+        f"Machine: {describe(mach)}.",
         f"Command: `{command}`. Front error: RMS of Z - Z_exp against Koshizuka & Oka "
         f"(L = 0.146 m), raw and after the best constant time shift.",
         "",
@@ -212,10 +238,10 @@ def markdown(rows: list[dict], mach: dict, command: str) -> str:
         sep,
     ]
     for r in rows:
-        if "error" in r:
+        if "error" in r or "skipped" in r:
             continue
         cells = []
-        for c, fmt in COLUMNS:
+        for c, fmt in cols:
             v = r.get(c)
             cells.append("-" if v is None else fmt.format(v))
         lines.append("| " + " | ".join(cells) + " |")
@@ -223,9 +249,15 @@ def markdown(rows: list[dict], mach: dict, command: str) -> str:
     if failed:
         lines.append("")
     for r in failed:
-        lines.append(f"Failed row: {r['dim']}D nx {r['nx']} {r['model']} {r['precision']}: "
-                     f"{r['error']}")  # fmt: skip
+        lines.append(f"Failed row: {_label(r)}: {r['error']}")
+    skipped = [_label(r) for r in rows if "skipped" in r]
+    if skipped:
+        lines += ["", f"Not run ({rows[-1]['skipped']}): " + "; ".join(skipped) + "."]
     return "\n".join(lines) + "\n"
+
+
+def _label(spec: dict) -> str:
+    return f"{spec['dim']}D nx {spec['nx']} {spec['model']} {spec['precision']}"
 
 
 def plot(rows: list[dict], path: str) -> None:
@@ -261,19 +293,28 @@ def main(a) -> int:
     if a.row:
         print(json.dumps(run_row(json.loads(a.row))))
         return 0
+    nx = _subset("nx", a.nx, (QUICK if a.quick else FULL)["2d_nx"])
+    precisions = _subset("precisions", a.precisions, FULL["precisions"])
+    specs = matrix(a.quick, nx and tuple(int(v) for v in nx), precisions)
     mach = machine()
-    nx = tuple(int(v) for v in a.nx.split(",")) if a.nx else None
-    precisions = tuple(a.precisions.split(",")) if a.precisions else None
-    specs = matrix(a.quick, nx, precisions)
     command = " ".join(
         ["jaxsph bench"]
         + (["--quick"] if a.quick else [])
         + ([f"--nx {a.nx}"] if a.nx else [])
         + ([f"--precisions {a.precisions}"] if a.precisions else [])
+        + ([f"--deadline {a.deadline:g}"] if a.deadline is not None else [])
     )
     rows: list[dict] = []
+    start = time.monotonic()
     for i, spec in enumerate(specs):
-        label = f"{spec['dim']}D nx {spec['nx']} {spec['model']} {spec['precision']}"
+        label = _label(spec)
+        if a.deadline is not None and time.monotonic() - start >= a.deadline:
+            # Rows not started by the deadline are listed, not silently dropped.
+            why = f"the {a.deadline:g} s deadline had passed"
+            rows += [{**s, "skipped": why} for s in specs[i:]]
+            print(f"[{i + 1}/{len(specs)}] deadline: {len(specs) - i} rows not run", flush=True)
+            write(a, rows, mach, command)
+            break
         print(f"[{i + 1}/{len(specs)}] {label}", flush=True)
         proc = subprocess.run(
             [sys.executable, "-m", "jaxsph.cli", "bench", "--row", json.dumps(spec)],
@@ -295,13 +336,31 @@ def main(a) -> int:
         )
         print(f"    {row['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, {err}",
               flush=True)  # fmt: skip
-        good = [r for r in rows if "error" not in r]
-        if a.json:
-            with open(a.json, "w") as fh:
-                json.dump({"machine": mach, "command": command, "rows": rows}, fh, indent=2)
-        if a.markdown:
-            with open(a.markdown, "w") as fh:
-                fh.write(markdown(rows, mach, command))
-        if a.plot and good:
-            plot(good, a.plot)
+        write(a, rows, mach, command)
     return 0
+
+
+def _subset(name: str, given: str | None, allowed) -> tuple[str, ...] | None:
+    """A comma list narrowing the matrix, each item one the matrix has (ValueError)."""
+    if given is None:
+        return None
+    items = tuple(v.strip() for v in given.split(","))
+    allowed = tuple(str(v) for v in allowed)
+    bad = [v for v in items if v not in allowed]
+    if bad:
+        raise ValueError(f"--{name} takes a comma list from {','.join(allowed)}, "
+                         f"not {','.join(bad)!r}")  # fmt: skip
+    return items
+
+
+def write(a, rows: list[dict], mach: dict, command: str) -> None:
+    """(Re)write the JSON, Markdown and plot outputs from the rows so far."""
+    good = [r for r in rows if "error" not in r and "skipped" not in r]
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"machine": mach, "command": command, "rows": rows}, fh, indent=2)
+    if a.markdown:
+        with open(a.markdown, "w") as fh:
+            fh.write(markdown(rows, mach, command))
+    if a.plot and good:
+        plot(good, a.plot)

@@ -85,6 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", default=None, help="write the rows as JSON here")
     b.add_argument("--markdown", default=None, help="write a Markdown table here")
     b.add_argument("--plot", default=None, help="write the error-against-time plot here")
+    b.add_argument(
+        "--deadline",
+        type=_nonneg("deadline"),
+        default=None,
+        help="start no row after this many seconds; the rows not run are listed",
+    )
     b.add_argument("--row", default=None, help=argparse.SUPPRESS)
     return p
 

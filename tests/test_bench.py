@@ -1,0 +1,56 @@
+"""`jaxsph bench`: one measured row, the outputs it writes, its deadline and bad input.
+
+Speed itself is never asserted (a benchmark is not a test); what is checked is that a
+row measures the run it claims to, that rows not run are listed rather than dropped,
+and that a bad filter is refused in one line."""
+
+import json
+import math
+
+import pytest
+
+from jaxsph import bench
+from jaxsph.cli import main
+
+
+def test_a_row_counts_the_neighbours_the_lattice_has():
+    """A 2D row to t = 0.05 s (the column has barely started to move): 500 steps, and the mean
+    number of partners within 2h (ghosts included, walls in their own table) at most
+    the 20 lattice points within 2h = 2.6 dx of an interior particle, and well above
+    what a table missing its ghosts or a cell ring would give."""
+    spec = dict(dim=2, nx=10, model="sph", precision="float32", t_end=0.05, matrix="quick")
+    row = bench.run_row(spec)
+    assert row["steps"] == 500 and row["n_fluid"] == 200
+    assert 15.0 < row["neighbours_within_2h"] <= 20.5
+    assert row["front_rms_dz"] is None  # too short to compare with the experiment
+    for k in ("particle_steps_per_s", "fraction_of_gather_limit", "grad_over_forward"):
+        assert math.isfinite(row[k]) and row[k] > 0, k
+    assert row["peak_device_mb"] is None  # the CPU backend keeps no allocator count
+    table = bench.markdown([row, {**spec, "error": "boom"}], bench.machine(), "jaxsph bench")
+    assert "| 2 | 10 | sph | float32 | 200 |" in table
+    assert "peak_device_mb" not in table
+    assert "Failed row: 2D nx 10 sph float32: boom" in table
+
+
+def test_rows_not_started_by_the_deadline_are_listed(tmp_path, capsys):
+    out, md = tmp_path / "b.json", tmp_path / "b.md"
+    assert main(["bench", "--quick", "--deadline", "0", "--json", str(out),
+                 "--markdown", str(md)]) == 0  # fmt: skip
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == len(bench.matrix(quick=True)) and all("skipped" in r for r in rows)
+    assert "Not run (the 0 s deadline had passed): 2D nx 10 sph float32;" in md.read_text()
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--nx", "15"], "--nx takes a comma list from 10,20,40,80, not '15'"),
+        (["--quick", "--nx", "40"], "--nx takes a comma list from 10,20, not '40'"),
+        (["--precisions", "float16"], "not 'float16'"),
+        (["--deadline", "-1"], "deadline must be >= 0"),
+    ],
+)
+def test_bad_bench_input_is_one_line_and_exit_2(args, needle, capsys):
+    assert main(["bench"] + args) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err
