@@ -173,6 +173,7 @@ def advance(
     use ``rollout`` there. config, n_obs, obs_every, observe and margin are static.
     """
     limit = 0.5 * config.skin
+    every_step = margin == math.inf
 
     def build(s):
         return _table(config, s, walls), s.position
@@ -181,18 +182,20 @@ def advance(
         # d2: the largest squared displacement since the build (over all shards);
         # last2: this shard's largest squared displacement in the last step.
         s, table, x0, d2, last2, n_builds, flags = carry
-        if margin == math.inf:
+        if every_step:
             need = jnp.asarray(True)
+            table, x0 = build(s)
         else:
             move2 = jnp.maximum(last2, config.dt**2 * _max_norm2(s.velocity))
             u = jnp.sqrt(_global_max(config, move2))
             need = jnp.sqrt(d2) + margin * u > limit
-        table, x0 = jax.lax.cond(need, build, lambda _: (table, x0), s)
+            table, x0 = jax.lax.cond(need, build, lambda _: (table, x0), s)
         new = pc_step(config, params, s, walls, table)
         last2 = _max_norm2(new.position - s.position)
         d2 = _global_max(config, _max_norm2(new.position - x0))
         flags = flags | table.flags | jnp.where(d2 > limit**2, SKIN_EXCEEDED, 0)
-        return (new, table, x0, d2, last2, n_builds + need.astype(jnp.int32), flags), None
+        n_builds = n_builds + need.astype(jnp.int32)
+        return (new, None if every_step else table, x0, d2, last2, n_builds, flags), None
 
     def one(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=obs_every)
@@ -200,9 +203,12 @@ def advance(
         return carry, obs
 
     def scan(params, state, walls):
-        table = _table(config, state, walls)
         zero = jnp.zeros_like(state.position[0, 0])
-        carry = (state, table, state.position, zero, zero, jnp.int32(1), table.flags)
+        if every_step:  # each step builds its own table: none is carried
+            carry = (state, None, state.position, zero, zero, jnp.int32(0), jnp.int32(0))
+        else:
+            table = _table(config, state, walls)
+            carry = (state, table, state.position, zero, zero, jnp.int32(1), table.flags)
         (state, *_, n_builds, flags), obs = jax.lax.scan(one, carry, None, length=n_obs)
         # Every step's table and skin bits are in flags, and the skin test is global;
         # the table's overflow bits are per shard.

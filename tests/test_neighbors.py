@@ -118,8 +118,9 @@ def test_driver_grows_capacity_and_matches_a_roomy_run():
 def test_tables_rebuilt_on_demand_equal_a_rebuild_before_every_step(monkeypatch):
     """The driver rebuilds the table only when a particle could pass half the skin
     (integrate.advance). Through the dam-break jet, the result must equal a run that
-    rebuilds before every step, with far fewer builds; and with a margin that never
-    rebuilds, every broken chunk is caught and re-run, again with the same result."""
+    rebuilds before every step (one build a step, exactly), with far fewer builds; and
+    with a margin that never rebuilds, every broken chunk is caught and re-run, again
+    with the same result."""
     import jaxsph.integrate as integrate
 
     scene = dam_break(nx=6, precision="float64", dt=2e-4)
@@ -130,7 +131,7 @@ def test_tables_rebuilt_on_demand_equal_a_rebuild_before_every_step(monkeypatch)
 
     res, ref, broken = run(2.0), run(math.inf), run(-1e9)
     assert res.n_steps == ref.n_steps == broken.n_steps == 1200
-    assert ref.n_builds > ref.n_steps and res.n_builds < ref.n_steps / 4
+    assert ref.n_builds == ref.n_steps and res.n_builds < ref.n_steps / 4
     assert res.reruns == ref.reruns == 0 and not res.log
     assert broken.reruns > 0 and all("outran the skin" in m for m in broken.log)
     for other in (res, broken):

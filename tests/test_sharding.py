@@ -39,6 +39,13 @@ d, hd, fd, nd = h(s2.config, s2.params, s2.state, s2.walls, n_obs=60, obs_every=
 assert int(fc) == int(fd) == 0 and int(nc) == int(nd) > 1
 assert np.abs(np.asarray(c.position) - np.asarray(d.position)).max() < 1e-12
 assert np.abs(np.asarray(hc) - np.asarray(hd)).max() < 1e-12
+# Rebuilding before every step (the driver's fallback): one build a step, sharded too.
+kw = dict(n_obs=60, obs_every=5, observe=obs, margin=float("inf"))
+e, he, fe, ne = h(sc.config, sc.params, sc.state, sc.walls, **kw)
+g2, hg, fg, ng = h(s2.config, s2.params, s2.state, s2.walls, **kw)
+assert int(fe) == int(fg) == 0 and int(ne) == int(ng) == 300
+assert np.abs(np.asarray(e.position) - np.asarray(g2.position)).max() < 1e-12
+assert np.abs(np.asarray(e.position) - np.asarray(c.position)).max() < 1e-10
 print("ok")
 """
 
