@@ -86,13 +86,22 @@ def build_parser():
         "their losses alone (values: forward runs, C_S only, robust to fine roughness)",
     )
     f.add_argument(
+        "--ad-mode",
+        default="reverse",
+        choices=("reverse", "forward"),
+        help="derivatives by reverse mode (jax.grad, default) or forward mode (one JVP "
+        "per gradient variable: the same numbers, about half the time for C_S alone)",
+    )
+    f.add_argument(
         "--synthetic",
         type=_nonneg("synthetic"),
         default=None,
         help="twin experiment: the target is a run with this C_S",
     )
     f.add_argument("--plot", default=None, help="write a PNG of the fit here")
-    g = sub.add_parser("gradcheck", help="reverse-mode gradient against finite differences")
+    g = sub.add_parser(
+        "gradcheck", help="reverse-mode gradient against forward mode and finite differences"
+    )
     _common(g)
     g.add_argument(
         "--t-end",
@@ -172,17 +181,20 @@ def cmd_gradcheck(a) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from calibrate.loss import make_loss, run_adapting
+    from calibrate.loss import make_loss, run_adapting, value_and_grad
 
     pb = problem_from_args(a, t_end=a.t_end)
     dtype = pb.scene.dtype
     theta = {"cs": jnp.asarray(a.cs, dtype), "eps": jnp.asarray(a.eps, dtype)}
 
     def value_grad(p):
-        (val, aux), g = jax.jit(jax.value_and_grad(make_loss(p), has_aux=True))(theta)
+        (val, aux), g = value_and_grad(p)(theta)
         return (val, g), aux["flags"]
 
     (val, g), pb = run_adapting(value_grad, pb)
+    (_, aux), g_fwd = value_and_grad(pb, "forward")(theta)  # the same shapes: no overflow
+    if int(aux["flags"]):
+        raise RuntimeError(f"table overflow {int(aux['flags'])} in the forward-mode run")
     loss = jax.jit(make_loss(pb))
 
     def f(th):
@@ -214,11 +226,13 @@ def cmd_gradcheck(a) -> int:
         i = int(np.argmin(spread)) + 1
         ref = vals[i]
         rel = abs(ad - ref) / max(abs(ref), 1e-300)
-        out["params"][k] = {"ad": ad, "fd": fd, "best_step": steps[i], "rel_err": rel}
+        fwd = float(g_fwd[k])
+        out["params"][k] = {"ad": ad, "ad_forward": fwd, "fd": fd, "best_step": steps[i],
+                            "rel_err": rel}  # fmt: skip
         print(
             f"{k:4s} AD {ad:+.6e}   " + "  ".join(f"FD({h:g}) {fd[f'{h:g}']:+.6e}" for h in steps)
         )
-        print(f"     rel_err {rel:.2e} at step {steps[i]:g}")
+        print(f"     rel_err {rel:.2e} at step {steps[i]:g}; forward-mode AD {fwd:+.6e}")
     print(f"loss {float(val):.6e}")
     _write_json(a.json, out)
     return 0
@@ -286,6 +300,7 @@ def cmd_fit(a) -> int:
         smooth=a.smooth,
         members=a.members if a.smooth > 0 else 1,
         estimator=a.estimator,
+        ad_mode=a.ad_mode,
         callback=show,
     )
     theta = {**{k: float(sc0.params._asdict()[k]) for k in ("cs", "eps")}, "t0": 0.0}
@@ -325,6 +340,8 @@ def cmd_fit(a) -> int:
             "smooth": a.smooth,
             "members": a.members if a.smooth > 0 else 1,
             "estimator": a.estimator,
+            "ad_mode": a.ad_mode,
+            "seconds": res.seconds,
             "data": pb.data.name,
             "nx": a.nx,
             "dim": a.dim,

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from calibrate.loss import BOUNDS, FIT_NAMES, Adaptive, Problem, value_and_grad
+from calibrate.loss import AD_MODES, BOUNDS, FIT_NAMES, Adaptive, Problem, value_and_grad
 
 #: Typical size of each optimised variable: the optimiser works in units of these.
 SCALES = {"cs": 0.05, "eps": 0.1, "t0": 0.02}
@@ -83,6 +83,7 @@ def fit(
     smooth: float = 0.0,
     members: int = 1,
     estimator: str = "ad",
+    ad_mode: str = "reverse",
     callback: Callable[[dict], None] | None = None,
 ) -> FitResult:
     """Adam (sign steps for the values estimator) on theta / SCALES, projected into
@@ -102,6 +103,10 @@ def fit(
     at nodes around C_S; C_S < 0 is reflected, the loss being even in C_S). This
     averages out the fine-scale roughness of the loss in C_S, which otherwise sends
     the local gradient in either direction (see the profile notebook).
+
+    ad_mode: how the "ad" estimator differentiates (loss.value_and_grad): "reverse"
+    (jax.grad through the rematerialised rollout) or "forward" (one JVP per gradient
+    variable; the same derivatives, about half the time of reverse mode for C_S alone).
 
     estimator "values" estimates the smoothed loss's derivative in C_S from the
     members' losses instead (smoothed_from_values): forward runs only, in one vmapped
@@ -133,6 +138,8 @@ def fit(
         raise ValueError("smoothing acts on C_S: fit cs")
     if estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; choose {' or '.join(ESTIMATORS)}")
+    if ad_mode not in AD_MODES:
+        raise ValueError(f"unknown AD mode {ad_mode!r}; choose {' or '.join(AD_MODES)}")
     if estimator == "values" and (smooth <= 0 or members < 2 or free != ["cs"]):
         raise ValueError(
             "the values estimator needs smoothing (smooth > 0, members >= 2) and C_S as "
@@ -141,7 +148,8 @@ def fit(
     dtype = problem.scene.dtype
     u = {k: jnp.asarray(theta0[k] / SCALES[k], dtype) for k in free}
     if estimator == "ad":
-        vg = Adaptive(value_and_grad, problem, flags=lambda out: out[0][1]["flags"])
+        vg = Adaptive(lambda pb: value_and_grad(pb, ad_mode), problem,
+                      flags=lambda out: out[0][1]["flags"])  # fmt: skip
     else:
         forward = Adaptive(_member_losses, problem, flags=lambda out: out[1]["flags"])
 

@@ -5,9 +5,9 @@ compile time are its own): the 2D dam break at several resolutions and the 3D sl
 for each model and precision, to ``T_END``. A row reports wall time, particle-steps
 and neighbour interactions per second, peak resident memory, the front error against
 Koshizuka & Oka (raw and after the best constant time shift), for small 2D rows the
-cost of one calibration gradient over one forward run, and its fraction of a gather
-microbenchmark (a jitted gather-spline-sum over the same N and K) timed in the same
-process: the practical limit on this machine.
+cost of one calibration gradient (reverse and forward mode) over one forward run, and
+its fraction of a gather microbenchmark (a jitted gather-spline-sum over the same N
+and K) timed in the same process: the practical limit on this machine.
 """
 
 from __future__ import annotations
@@ -159,34 +159,34 @@ def run_row(spec: dict) -> dict:
     limit = gather_limit(c.n_fluid, res.scene.config.k_cap, c.dim, sc.dtype)
     row["gather_limit_per_s"] = limit
     row["fraction_of_gather_limit"] = row["slots_per_s"] / limit
-    row["grad_over_forward"] = None
+    row["grad_over_forward"] = row["forward_mode_over_forward"] = None
     if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX[spec.get("matrix", "full")]:
-        row["grad_over_forward"] = grad_ratio(sc, GRAD_PARAMS[spec["model"]])
+        ratios = grad_ratio(sc, GRAD_PARAMS[spec["model"]])
+        row["grad_over_forward"], row["forward_mode_over_forward"] = ratios
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     row["peak_device_mb"] = peak_device_mb()
     return row
 
 
-def grad_ratio(scene, names) -> float:
-    """Time of one calibration-loss gradient (with respect to ``names``) over one
-    forward loss, both compiled."""
+def grad_ratio(scene, names) -> tuple[float, float]:
+    """Times of one calibration-loss gradient (with respect to ``names``) by reverse
+    mode and by forward mode (calibrate.loss.value_and_grad), each over one forward
+    loss; all compiled first."""
     import jax
 
     from calibrate import data as expdata
-    from calibrate.loss import Problem, make_loss
+    from calibrate.loss import Problem, make_loss, value_and_grad
 
     pb = Problem(scene=scene, data=expdata.load("koshizuka-oka-1996"))
     theta = {k: getattr(scene.params, k) for k in names}
-    f = jax.jit(make_loss(pb))
-    g = jax.jit(jax.grad(lambda th: make_loss(pb)(th)[0]))
-    jax.block_until_ready(f(theta))
-    jax.block_until_ready(g(theta))
-    t = time.perf_counter()
-    jax.block_until_ready(f(theta))
-    tf = time.perf_counter() - t
-    t = time.perf_counter()
-    jax.block_until_ready(g(theta))
-    return (time.perf_counter() - t) / tf
+    fns = [jax.jit(make_loss(pb)), value_and_grad(pb, "reverse"), value_and_grad(pb, "forward")]
+    times = []
+    for fn in fns:
+        jax.block_until_ready(fn(theta))
+        t = time.perf_counter()
+        jax.block_until_ready(fn(theta))
+        times.append(time.perf_counter() - t)
+    return times[1] / times[0], times[2] / times[0]
 
 
 def matrix(quick: bool, nx=None, precisions=None) -> list[dict]:
@@ -220,6 +220,7 @@ COLUMNS = [
     ("fraction_of_gather_limit", "{:.2f}"), ("steps_per_build", "{:.1f}"), ("reruns", "{}"),
     ("peak_rss_mb", "{:.0f}"), ("peak_device_mb", "{:.0f}"),
     ("front_rms_dz", "{:.3f}"), ("front_rms_dz_shifted", "{:.3f}"), ("grad_over_forward", "{:.2f}"),
+    ("forward_mode_over_forward", "{:.2f}"),
 ]  # fmt: skip
 
 

@@ -23,7 +23,8 @@ def test_a_row_counts_the_neighbours_the_lattice_has():
     assert row["steps"] == 500 and row["n_fluid"] == 200
     assert 15.0 < row["neighbours_within_2h"] <= 20.5
     assert row["front_rms_dz"] is None  # too short to compare with the experiment
-    for k in ("particle_steps_per_s", "fraction_of_gather_limit", "grad_over_forward"):
+    for k in ("particle_steps_per_s", "fraction_of_gather_limit", "grad_over_forward",
+              "forward_mode_over_forward"):  # fmt: skip
         assert math.isfinite(row[k]) and row[k] > 0, k
     assert row["peak_device_mb"] is None  # the CPU backend keeps no allocator count
     table = bench.markdown([row, {**spec, "error": "boom"}], bench.machine(), "jaxsph bench")

@@ -62,15 +62,22 @@ def test_gradcheck_ad_matches_finite_differences(tmp_path):
     res = json.loads(out.read_text())
     assert res["params"]["cs"]["rel_err"] <= 0.05
     assert abs(res["params"]["cs"]["ad"]) > 0
+    # Forward mode (one JVP per parameter) and reverse mode are the same derivative.
+    for k in ("cs", "eps"):
+        p = res["params"][k]
+        assert p["ad_forward"] == pytest.approx(p["ad"], rel=1e-9, abs=1e-12)
 
 
-def test_synthetic_twin_recovers_cs(tmp_path):
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
+def test_synthetic_twin_recovers_cs(tmp_path, mode):
     out = tmp_path / "fit.json"
     rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0.2",
                          "--init-cs", "0.1", "--params", "cs", "--iterations", "12",
-                         "--learning-rate", "0.5", "--json", str(out)])  # fmt: skip
+                         "--learning-rate", "0.5", "--ad-mode", mode,
+                         "--json", str(out)])  # fmt: skip
     assert rc == 0
     res = json.loads(out.read_text())
+    assert res["ad_mode"] == mode
     assert res["cs"] == pytest.approx(0.2, rel=0.05)
     assert res["loss_final"] < res["loss_initial"]
     assert res["at_bounds"] == {}  # an interior minimum is not reported as pinned
