@@ -125,7 +125,7 @@ def build_parser():
     r.add_argument(
         "--no-grad",
         action="store_true",
-        help="forward runs only (the loss and t0, no gradient): about 4x cheaper",
+        help="forward runs only (the loss and t0, no derivative)",
     )
     r.add_argument("--plot", default=None)
     return p
