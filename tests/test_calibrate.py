@@ -152,6 +152,28 @@ def test_profile_forward_only_matches_the_profile_with_gradients(tmp_path):
     assert all(0.0 <= t <= 0.05 for t in runs["grad"]["t0"])
 
 
+def test_profile_derivative_is_the_reverse_mode_gradient():
+    """profile() differentiates by a forward-mode JVP; the fits by reverse mode."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from calibrate import data as expdata
+    from calibrate.fit import profile
+    from calibrate.loss import Problem, value_and_grad
+    from jaxsph.scenes import dam_break
+
+    sc = dam_break(nx=6, dt=2e-4, precision="float64")
+    pb = Problem(scene=sc, data=expdata.load("koshizuka-oka-1996"))
+    pb = dataclasses.replace(pb, profile_t0=True)
+    prof = profile(pb, "cs", [0.2])
+    (val, aux), g = value_and_grad(pb)({"cs": jnp.asarray(0.2)})
+    assert int(aux["flags"]) == 0
+    assert prof.loss[0] == pytest.approx(float(val), rel=1e-12)
+    assert prof.grad[0] == pytest.approx(float(g["cs"]), rel=1e-9)
+    assert abs(float(g["cs"])) > 0
+
+
 def test_adaptive_rebuilds_for_a_grown_scene_and_keeps_the_result():
     """A fit's compiled function is rebuilt (and its call repeated) while its output
     reports an overflow, and kept once the flags are clean."""
