@@ -325,6 +325,7 @@ def main(a) -> int:
             err = (proc.stderr.strip().splitlines() or ["failed"])[-1]
             print(f"    failed: {err}", flush=True)
             rows.append({**spec, "error": err})
+            write(a, rows, mach, command)
             continue
         row = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append(row)

@@ -55,3 +55,19 @@ def test_bad_bench_input_is_one_line_and_exit_2(args, needle, capsys):
     assert main(["bench"] + args) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and "\n" not in err
+
+
+def test_a_failed_last_row_is_written(tmp_path, monkeypatch, capsys):
+    """Outputs are rewritten after every row, a failed one too (the last row's failure
+    used to reach neither the JSON nor the Markdown)."""
+    import subprocess
+    import types
+
+    failed = types.SimpleNamespace(returncode=1, stdout="", stderr="Traceback\nError: boom")
+    monkeypatch.setattr(subprocess, "run", lambda *a, **k: failed)
+    out, md = tmp_path / "b.json", tmp_path / "b.md"
+    assert main(["bench", "--quick", "--nx", "10", "--json", str(out),
+                 "--markdown", str(md)]) == 0  # fmt: skip
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 3 and all(r["error"] == "Error: boom" for r in rows)
+    assert md.read_text().rstrip().endswith("Failed row: 2D nx 10 les float32: Error: boom")
