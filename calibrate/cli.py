@@ -315,6 +315,7 @@ def cmd_fit(a) -> int:
     rms1, h1 = rms(theta_fit)
     print("fitted: " + "  ".join(f"{k} {theta_fit[k]:.5f}" for k in ("cs", "eps", "t0")))
     print(f"front RMS dZ: before {rms0:.4f}  after {rms1:.4f}   ({res.seconds:.1f} s)")
+    ratios = step_limit_check(pb, sc0.params.replace(cs=theta_fit["cs"], eps=theta_fit["eps"]))
     pinned = at_bounds({k: theta_fit[k] for k in names})
     for k, side in pinned.items():
         print(
@@ -342,6 +343,7 @@ def cmd_fit(a) -> int:
             "estimator": a.estimator,
             "ad_mode": a.ad_mode,
             "seconds": res.seconds,
+            "dt_over_step_limits": ratios,
             "data": pb.data.name,
             "nx": a.nx,
             "dim": a.dim,
@@ -351,6 +353,24 @@ def cmd_fit(a) -> int:
     if a.plot:
         plot_fit(a.plot, pb, h0, h1, theta, theta_fit, res.history)
     return 0
+
+
+def step_limit_check(pb, params) -> dict[str, float]:
+    """Run the problem's scene forward at ``params`` over the fitted window and print
+    its largest dt / step limit (section 3), with a note where dt broke one: the
+    gradient rollouts do not check the limits, the forward driver does."""
+    from jaxsph.driver import simulate
+    from jaxsph.integrate import LIMITS
+
+    res = simulate(dataclasses.replace(pb.scene, params=params), t_end=pb.t_end,
+                   save_every=pb.t_end)  # fmt: skip
+    out = {k: float(r) for k, r in zip(LIMITS, res.dt_ratios, strict=True)}
+    print("largest dt / step limit at the fit: "
+          + ", ".join(f"{k} {r:.2f}" for k, r in out.items()))  # fmt: skip
+    for msg in res.log:
+        if "step limit" in msg:
+            print(f"note: {msg}")
+    return out
 
 
 def synthetic_problem(pb, cs_true: float):

@@ -155,6 +155,9 @@ def run_row(spec: dict) -> dict:
         # What the driver changed on the way (a capacity grown, a chunk rebuilt before
         # every step after a broken skin): each re-runs a chunk, and that time is in run_s.
         reruns=res.reruns, log=res.log,
+        # The largest dt / step limit of section 3 over the run (acoustic, force,
+        # viscous): above 1, dt broke that limit and the row says so in its log.
+        dt_over_limit=float(max(res.dt_ratios)),
     )  # fmt: skip
     limit = gather_limit(c.n_fluid, res.scene.config.k_cap, c.dim, sc.dtype)
     row["gather_limit_per_s"] = limit
@@ -218,6 +221,7 @@ COLUMNS = [
     ("t_end", "{}"), ("steps", "{}"), ("compile_s", "{:.1f}"), ("run_s", "{:.1f}"),
     ("particle_steps_per_s", "{:.3g}"), ("interactions_per_s", "{:.3g}"),
     ("fraction_of_gather_limit", "{:.2f}"), ("steps_per_build", "{:.1f}"), ("reruns", "{}"),
+    ("dt_over_limit", "{:.2f}"),
     ("peak_rss_mb", "{:.0f}"), ("peak_device_mb", "{:.0f}"),
     ("front_rms_dz", "{:.3f}"), ("front_rms_dz_shifted", "{:.3f}"), ("grad_over_forward", "{:.2f}"),
     ("forward_mode_over_forward", "{:.2f}"),

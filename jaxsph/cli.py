@@ -148,6 +148,7 @@ def run(a) -> int:
     import jaxsph
     from jaxsph import boundary, io
     from jaxsph.driver import SimulationError, simulate
+    from jaxsph.integrate import LIMITS
 
     try:
         io.check_writable(a.out)
@@ -173,8 +174,9 @@ def run(a) -> int:
             log=lambda s: print(s, file=sys.stderr),
         )
         writer.set_attrs(
-            n_steps=res.n_steps, t_end=res.t_end, compile_s=res.compile_s, run_s=res.run_s
-        )
+            n_steps=res.n_steps, t_end=res.t_end, compile_s=res.compile_s, run_s=res.run_s,
+            **{f"dt_over_{k}_limit": float(r) for k, r in zip(LIMITS, res.dt_ratios, strict=True)},
+        )  # fmt: skip
     except SimulationError as e:
         print(f"jaxsph: {e}; {a.out} holds every frame before it", file=sys.stderr)
         return EXIT_FAILED
@@ -191,6 +193,7 @@ def summary(res, *, precision: str) -> str:
     import numpy as np
 
     from calibrate import data as expdata
+    from jaxsph.integrate import LIMITS
 
     c, m = res.scene.config, res.scene.meta
     L = m["L"]
@@ -201,6 +204,9 @@ def summary(res, *, precision: str) -> str:
         f"steps {res.n_steps} (dt {c.dt:.3g} s, t_end {res.t_end:.4g} s)",
         f"compile {res.compile_s:.2f} s, run {res.run_s:.2f} s, "
         f"{res.particle_steps_per_s / 1e6:.3f} M fluid-particle-steps/s",
+        "largest dt / step limit: "
+        + ", ".join(f"{k} {r:.2f}" for k, r in zip(LIMITS, res.dt_ratios, strict=True))
+        + (" (above 1: dt broke that limit)" if max(res.dt_ratios) > 1 else ""),
     ]
     for msg in res.log:
         lines.append(f"note: {msg}")

@@ -6,6 +6,9 @@ table only when the skin needs it) chunk by chunk, and between chunks it
   a broken skin (re-run the chunk rebuilding before every step), saying so in the log;
 * stops with a message naming step, time, particle and quantity when a value is not
   finite or a particle has left the tank;
+* says so, once, when dt breaks one of section 3's step limits at the state reached
+  (the limits depend on the flow, so a dt chosen at rest can break them later), and
+  keeps each limit's largest dt / limit over the run (RunResult.dt_ratios);
 * appends the front history and a frame to the HDF5 writer, if one is given.
 """
 
@@ -61,6 +64,9 @@ class RunResult:
     frames: list[dict] = dataclasses.field(default_factory=list)
     reruns: int = 0  # chunks run again after an overflow or a broken skin
     n_builds: int = 0  # neighbour-table builds, re-run chunks included
+    #: the largest dt / limit over the run, per integrate.LIMITS (acoustic, force,
+    #: viscous); above 1 the step broke that limit.
+    dt_ratios: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
 
     @property
     def particle_steps_per_s(self) -> float:
@@ -237,6 +243,7 @@ def simulate(
 
     timing = {"compile": 0.0, "run": 0.0}
     reruns = builds = 0
+    worst = np.zeros(len(integrate.LIMITS))
     state = scene.state
     front_t, front_x = [np.zeros(1)], [np.asarray([float(hard_front(config, state))])]
     if writer is not None:
@@ -250,8 +257,8 @@ def simulate(
             while True:
                 fn = runner(config, every_step)
                 t0 = time.perf_counter()
-                new, (fx, vmax), flags, n_builds = fn(scene.params, state, scene.walls)
-                fx = np.asarray(fx)
+                new, (fx, vmax), flags, n_builds, ratios = fn(scene.params, state, scene.walls)
+                fx, ratios = np.asarray(fx), np.asarray(ratios, float)
                 timing["run"] += time.perf_counter() - t0
                 flags, builds = int(flags), builds + int(n_builds)
                 if flags == 0:
@@ -274,6 +281,13 @@ def simulate(
                     raise SimulationError(f"{where}: {e}") from None
                 say(f"step {step}: {what}; re-running the chunk")
             t_obs = (step + every * np.arange(1, n_obs + 1)) * config.dt
+            broken = np.argwhere(ratios > 1.0)
+            if len(broken) and not (worst > 1.0).any():
+                i, k = broken[0]
+                say(f"t = {t_obs[i]:.4f} s: dt {config.dt:g} s breaks the {integrate.LIMITS[k]} "
+                    f"step limit (dt / limit {ratios[i, k]:.2f}); the run goes on, but pass a "
+                    "smaller dt to trust it")  # fmt: skip
+            worst = np.maximum(worst, ratios.max(axis=0))
             step += chunk_steps
             t = step * config.dt
             check_state(scene, new, step=step, t=t)
@@ -304,6 +318,7 @@ def simulate(
         frames=kept,
         reruns=reruns,
         n_builds=builds,
+        dt_ratios=worst,
     )
 
 

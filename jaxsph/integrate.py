@@ -28,7 +28,7 @@ from jax.sharding import PartitionSpec as P
 
 from jaxsph import boundary
 from jaxsph.neighbors import SKIN_EXCEEDED, Table, build_table, build_wall_table
-from jaxsph.physics import rates
+from jaxsph.physics import Speeds, pair_speed, rates
 from jaxsph.state import Config, Params, State
 
 Observe = Callable[[Config, State], object]
@@ -52,24 +52,47 @@ def _full(config: Config, local: State) -> State:
     return State(*(jax.lax.all_gather(x, AXIS, tiled=True) for x in local))
 
 
-def pc_step(config: Config, params: Params, state: State, walls, table: Table) -> State:
+#: The step limits of section 3, in the order of the ratios that step_ratios returns.
+LIMITS = ("acoustic", "force", "viscous")
+
+
+def step_ratios(config: Config, speeds: Speeds):
+    """dt over each limit of section 3 at the current state, (3,) in LIMITS order:
+    acoustic 0.3 h / (c0 + mu), force 0.3 sqrt(h / |dv/dt|), viscous 0.125 h^2 / nu,
+    with the maxima of physics.Speeds (over all shards). A ratio above 1 breaks it."""
+    sp = Speeds(*(_global_max(config, x) for x in speeds))
+    h, dt = config.h, config.dt
+    return jnp.stack([
+        dt * (config.c0 + sp.mu) / (0.3 * h),
+        dt * jnp.sqrt(sp.acc / h) / 0.3,
+        dt * sp.nu / (0.125 * h**2),
+    ])  # fmt: skip
+
+
+def pc_step(config: Config, params: Params, state: State, walls, table: Table,
+            speeds: bool = False):  # fmt: skip
     """One predictor-corrector step (section 3; Monaghan 1989).
 
     predict phi^{n+1/2} = phi^n + dt/2 R(phi^n); correct phi^{n+1/2} = phi^n +
     dt/2 R(phi^{n+1/2}); final phi^{n+1} = 2 phi^{n+1/2} - phi^n. Positions move with
     the XSPH velocity where XSPH is on. Inside a sharded rollout ``state`` and
     ``table`` are this shard's rows; partners come from the all-gathered state.
+    With ``speeds`` it returns (new state, the Speeds of phi^n from the predictor's rate
+    evaluation, with mu = 0: physics.pair_speed supplies it).
     """
     half = 0.5 * config.dt
     axis = AXIS if _sharded(config) else None
 
-    def rate(s):
-        return rates(config, params, _full(config, s), walls, table, rows=s, axis_name=axis)
+    def rate(s, speeds=False):
+        return rates(config, params, _full(config, s), walls, table, rows=s, axis_name=axis,
+                     speeds=speeds)  # fmt: skip
 
-    mid = _axpy(half, state, rate(state))
+    r0, sp = rate(state, True) if speeds else (rate(state), None)
+    mid = _axpy(half, state, r0)
     corrected = _axpy(half, state, rate(mid))
     new = State(*(2.0 * c - s for c, s in zip(corrected, state, strict=True)))
-    return boundary.reflect_into_fluid_side(config, new) if config.planes else new
+    new = boundary.reflect_into_fluid_side(config, new) if config.planes else new
+    return (new, sp) if speeds else new
 
 
 def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=None) -> Table:
@@ -168,9 +191,12 @@ def advance(
     SKIN_EXCEEDED is set when some particle did pass half the skin.
 
     Returns (final state, observations after every obs_every steps (n_obs, ...),
-    flags, number of table builds). Not for ``jax.grad`` (the carried table would be
-    stored at every step) nor for ``jax.vmap`` (a batched condition runs both branches):
-    use ``rollout`` there. config, n_obs, obs_every, observe and margin are static.
+    flags, number of table builds, step_ratios for each observation interval
+    (n_obs, 3): dt over the acoustic (its pair term at the observed state), force and
+    viscous limits (the largest over the interval's steps)). Not for ``jax.grad`` (the
+    carried table would be stored at every step) nor for ``jax.vmap`` (a batched
+    condition runs both branches): use ``rollout`` there. config, n_obs, obs_every,
+    observe and margin are static.
     """
     limit = 0.5 * config.skin
     every_step = margin == math.inf
@@ -181,7 +207,7 @@ def advance(
     def step(carry, _):
         # d2: the largest squared displacement since the build (over all shards);
         # last2: this shard's largest squared displacement in the last step.
-        s, table, x0, d2, last2, n_builds, flags = carry
+        s, table, x0, d2, last2, n_builds, flags, worst = carry
         if every_step:
             need = jnp.asarray(True)
             table, x0 = build(s)
@@ -190,31 +216,41 @@ def advance(
             u = jnp.sqrt(_global_max(config, move2))
             need = jnp.sqrt(d2) + margin * u > limit
             table, x0 = jax.lax.cond(need, build, lambda _: (table, x0), s)
-        new = pc_step(config, params, s, walls, table)
+        new, sp = pc_step(config, params, s, walls, table, speeds=True)
         last2 = _max_norm2(new.position - s.position)
         d2 = _global_max(config, _max_norm2(new.position - x0))
         flags = flags | table.flags | jnp.where(d2 > limit**2, SKIN_EXCEEDED, 0)
         n_builds = n_builds + need.astype(jnp.int32)
-        return (new, None if every_step else table, x0, d2, last2, n_builds, flags), None
+        worst = Speeds(*(jnp.maximum(a, b) for a, b in zip(worst, sp, strict=True)))
+        return (new, None if every_step else table, x0, d2, last2, n_builds, flags, worst), None
 
     def one(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=obs_every)
         obs = observe(config, _full(config, carry[0])) if observe is not None else None
-        return carry, obs
+        # The pair term of the acoustic limit at the observed state (pair_speed: once
+        # an interval, not every step), the other maxima over the interval's steps.
+        s, table, worst = carry[0], carry[1], carry[-1]
+        table = _table(config, s, walls) if table is None else table
+        worst = worst._replace(mu=pair_speed(config, _full(config, s), walls, table, rows=s))
+        zeros = Speeds(*(jnp.zeros_like(x) for x in worst))
+        return (*carry[:-1], zeros), (obs, step_ratios(config, worst))
 
     def scan(params, state, walls):
         zero = jnp.zeros_like(state.position[0, 0])
+        worst = Speeds(zero, zero, zero)
         if every_step:  # each step builds its own table: none is carried
             carry = (state, None, state.position, zero, zero, jnp.int32(0), jnp.int32(0))
         else:
             table = _table(config, state, walls)
             carry = (state, table, state.position, zero, zero, jnp.int32(1), table.flags)
-        (state, *_, n_builds, flags), obs = jax.lax.scan(one, carry, None, length=n_obs)
+        (state, *_, n_builds, flags, _), (obs, worst) = jax.lax.scan(
+            one, (*carry, worst), None, length=n_obs
+        )
         # Every step's table and skin bits are in flags, and the skin test is global;
-        # the table's overflow bits are per shard.
-        return state, obs, _global_max(config, flags.astype(jnp.int32)), n_builds
+        # the table's overflow bits are per shard. The ratios are global maxima.
+        return state, obs, _global_max(config, flags.astype(jnp.int32)), n_builds, worst
 
-    return _on_mesh(config, scan, (P(), P()))(params, state, walls)
+    return _on_mesh(config, scan, (P(), P(), P()))(params, state, walls)
 
 
 def _chunk_size(n: int) -> int:

@@ -35,6 +35,18 @@ class Rates(NamedTuple):
     density: jax.Array
 
 
+class Speeds(NamedTuple):
+    """The largest values that section 3's step limits depend on, over a table's rows
+    (scalars): mu = max_ab |h v_ab . r_ab / (r_ab^2 + eta^2)| (m/s) over fluid and ghost
+    partners (pair_speed), acc = max_a |dv_a/dt| (m/s^2, gravity and wall forces
+    included) and nu = the largest physical plus eddy viscosity (m^2/s; the artificial
+    viscosity counts as alpha c0 h / (2 (d + 2)), as in integrate.stable_dt)."""
+
+    mu: jax.Array
+    acc: jax.Array
+    nu: jax.Array
+
+
 def pressure(config: Config, density):
     """Tait equation of state (eq. 22): p = B ((rho / rho0)^gamma - 1), in Pa.
 
@@ -172,14 +184,16 @@ def rates(
     table: Table,
     rows: State | None = None,
     axis_name: str | None = None,
-) -> Rates:
+    speeds: bool = False,
+) -> Rates | tuple[Rates, Speeds]:
     """Right-hand sides of eqs. (12), (18) and (20) for the fluid particles of ``table``.
 
     walls: (Nw, d) wall positions. table: neighbours of the fluid particles among all
     points (see boundary.py for the layout), and their wall partners. By default the
     table covers every fluid particle; inside a shard_map it covers one shard's
     ``rows`` (their State), and ``axis_name`` names the mesh axis over which the eddy
-    viscosity is all-gathered.
+    viscosity is all-gathered. With ``speeds`` it returns (Rates, Speeds): the maxima
+    that the step limits need, for this table's rows.
     """
     ph = config.physics
     m = config.mass
@@ -229,4 +243,33 @@ def rates(
         dx = v_a - jnp.stack([jnp.sum(c_x * vi, axis=1) for vi in v_ab], axis=-1)
     if ph.gravity:
         acc = acc.at[:, 1].add(-config.g)
-    return Rates(position=dx, velocity=acc, density=drho)
+    out = Rates(position=dx, velocity=acc, density=drho)
+    if not speeds:
+        return out
+    nu = params.nu if ph.viscosity != "none" else jnp.zeros_like(params.nu)
+    if nu_t is not None:
+        nu = nu + jnp.max(nu_t)
+    if ph.artificial:
+        nu = nu + params.alpha * config.c0 * config.h / (2 * (config.dim + 2))
+    acc_max = jnp.sqrt(jnp.max(jnp.sum(acc * acc, axis=-1)))
+    return out, Speeds(mu=jnp.zeros_like(acc_max), acc=acc_max, nu=jnp.asarray(nu, acc.dtype))
+
+
+def pair_speed(config: Config, state: State, walls, table: Table, rows: State | None = None):
+    """Speeds.mu: max_ab |h v_ab . r_ab / (r_ab^2 + eta^2)| over the table's fluid and
+    ghost pairs closer than 2h (m/s), the velocity term of the acoustic step limit.
+
+    Apart from ``rates``: inside the rate function this one extra reduction over the
+    pairs cost 20-25 % of a 2D nx = 20 `sph` step (it broke a fusion), so the forward
+    run takes it once per observation interval instead of every step."""
+    pos, vel, _ = boundary.extend(config, state, walls, table.ghosts)
+    d = config.dim
+    gathered = _gather([pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)],
+                       table.index)  # fmt: skip
+    x_a, v_a, _ = rows if rows is not None else state
+    r_ab = _minus(x_a, tuple(gathered[:d]))
+    r2 = _dot(r_ab, r_ab)
+    vr = _dot(_minus(v_a, tuple(gathered[d:])), r_ab)
+    near = table.mask & (r2 > 0.0) & (r2 < (2.0 * config.h) ** 2)  # in the kernel's support
+    mu = jnp.where(near, jnp.abs(vr) / (r2 + 0.01 * config.h**2), 0.0)
+    return config.h * jnp.max(mu)

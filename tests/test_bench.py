@@ -11,6 +11,7 @@ import pytest
 
 from jaxsph import bench
 from jaxsph.cli import main
+from jaxsph.scenes import dam_break
 
 
 def test_a_row_counts_the_neighbours_the_lattice_has():
@@ -27,6 +28,10 @@ def test_a_row_counts_the_neighbours_the_lattice_has():
               "forward_mode_over_forward"):  # fmt: skip
         assert math.isfinite(row[k]) and row[k] > 0, k
     assert row["peak_device_mb"] is None  # the CPU backend keeps no allocator count
+    # dt / acoustic limit: at least its value at rest (the flow adds the pair term),
+    # and below 1 at the paper's dt.
+    c = dam_break(nx=10, model="sph").config
+    assert c.dt * c.c0 / (0.3 * c.h) <= row["dt_over_limit"] < 1.0
     table = bench.markdown([row, {**spec, "error": "boom"}], bench.machine(), "jaxsph bench")
     assert "| 2 | 10 | sph | float32 | 200 |" in table
     assert "peak_device_mb" not in table

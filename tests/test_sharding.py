@@ -34,15 +34,17 @@ assert abs(float(gc(sc.params.cs, sc)) - float(g(sc.params.cs, sc))) < 1e-12
 assert abs(float(gc(s2.params.cs, s2)) - float(g(sc.params.cs, sc))) < 1e-10
 # The forward run that rebuilds on demand: the same builds (the condition is global).
 h = jax.jit(advance, static_argnames=("config", "n_obs", "obs_every", "observe", "margin"))
-c, hc, fc, nc = h(sc.config, sc.params, sc.state, sc.walls, n_obs=60, obs_every=5, observe=obs)
-d, hd, fd, nd = h(s2.config, s2.params, s2.state, s2.walls, n_obs=60, obs_every=5, observe=obs)
+c, hc, fc, nc, rc = h(sc.config, sc.params, sc.state, sc.walls, n_obs=60, obs_every=5, observe=obs)
+d, hd, fd, nd, rd = h(s2.config, s2.params, s2.state, s2.walls, n_obs=60, obs_every=5, observe=obs)
 assert int(fc) == int(fd) == 0 and int(nc) == int(nd) > 1
 assert np.abs(np.asarray(c.position) - np.asarray(d.position)).max() < 1e-12
 assert np.abs(np.asarray(hc) - np.asarray(hd)).max() < 1e-12
+# The step-limit ratios are maxima over all shards: the single-device ones.
+assert np.asarray(rc).shape == (60, 3) and np.abs(np.asarray(rc) - np.asarray(rd)).max() < 1e-12
 # Rebuilding before every step (the driver's fallback): one build a step, sharded too.
 kw = dict(n_obs=60, obs_every=5, observe=obs, margin=float("inf"))
-e, he, fe, ne = h(sc.config, sc.params, sc.state, sc.walls, **kw)
-g2, hg, fg, ng = h(s2.config, s2.params, s2.state, s2.walls, **kw)
+e, he, fe, ne, _ = h(sc.config, sc.params, sc.state, sc.walls, **kw)
+g2, hg, fg, ng, _ = h(s2.config, s2.params, s2.state, s2.walls, **kw)
 assert int(fe) == int(fg) == 0 and int(ne) == int(ng) == 300
 assert np.abs(np.asarray(e.position) - np.asarray(g2.position)).max() < 1e-12
 assert np.abs(np.asarray(e.position) - np.asarray(c.position)).max() < 1e-10

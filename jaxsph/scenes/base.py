@@ -22,8 +22,17 @@ SKIN_OVER_H = 0.5
 #: (1575 against 1746 candidates, 75 against 79 ms a build) and reach 2's smaller
 #: runs outgrew their first capacity, so 3D keeps reach 1.
 CELL_REACH = {2: 2, 3: 1}
-# [decision] Monaghan-Kajtar K = g H0 = 0.005 c0^2 (PHYSICS.md: of order g H0).
+# [decision] Monaghan-Kajtar K = 1.5 g H0 = 0.0075 c0^2 (PHYSICS.md: of order g H0;
+# c0^2 = 200 g H0). The tank scenes set their own (dam_break.py).
 WALL_K_OVER_C2 = 0.0075
+#: [decision] The default dt is the paper's 1e-4 s or this fraction of the limit at rest
+#: (integrate.stable_dt), whichever is smaller. The paper's dt is 0.84 of that limit on
+#: its own case (nx = 20), and its flow reaches 1.06 of the acoustic limit at the
+#: far-wall impact in 2D (`les`, t = 0.30 s; 0.85-0.94 before and after) and 0.99 in
+#: the 3D slab; finer cases keep its margin (2D nx = 40: dt 5.06e-5 s, at most 1.08 at
+#: the impact). The earlier 0.999 broke the limit from the first steps at nx = 40
+#: (dt / limit up to 1.31 by t = 0.6 s, `les` and `sph`).
+DT_FRACTION = 0.85
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,7 +164,7 @@ def assemble(
     )
     proto = proto.replace(ghost_caps=_ghost_caps(proto, fluid, ghost_region))
     if dt is None:
-        dt = min(1.0e-4, 0.999 * min(stable_dt(proto, prm)))
+        dt = min(1.0e-4, DT_FRACTION * min(stable_dt(proto, prm)))
     vel = np.zeros_like(fluid) if velocity is None else velocity
     state = State(
         position=jnp.asarray(fluid, dtype),

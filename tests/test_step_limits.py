@@ -1,0 +1,54 @@
+"""Section 3's step limits at run time: the maxima they use against brute force, and
+a forward run that says so when its dt breaks them (and stays silent when it does not)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import integrate
+from jaxsph.driver import simulate
+from jaxsph.physics import pair_speed, rates
+from jaxsph.scenes import dam_break, fluid_blob
+
+
+def test_step_ratios_equal_brute_force_on_a_random_blob():
+    sc = fluid_blob(n=10, speed=0.5, precision="float64")
+    c, s = sc.config, sc.state
+    table = integrate._table(c, s, sc.walls)
+    x, v = np.asarray(s.position), np.asarray(s.velocity)
+    r = x[:, None, :] - x[None, :, :]
+    r2 = np.sum(r * r, axis=-1)
+    vr = np.sum((v[:, None, :] - v[None, :, :]) * r, axis=-1)
+    near = (r2 > 0) & (r2 < (2 * c.h) ** 2)
+    mu = np.max(np.where(near, c.h * np.abs(vr) / (r2 + 0.01 * c.h**2), 0.0))
+    assert mu > 0.5  # random velocities of 0.5 m/s: the pair term is not small
+    assert float(pair_speed(c, s, sc.walls, table)) == pytest.approx(mu, rel=1e-12)
+
+    out, sp = rates(c, sc.params, s, sc.walls, table, speeds=True)
+    acc = np.max(np.linalg.norm(np.asarray(out.velocity), axis=1))
+    assert float(sp.acc) == pytest.approx(acc, rel=1e-12)
+    _, sp2 = integrate.pc_step(c, sc.params, s, sc.walls, table, speeds=True)
+    assert float(sp2.acc) == pytest.approx(acc, rel=1e-12)  # the predictor's, at phi^n
+
+    ratios = np.asarray(integrate.step_ratios(c, sp._replace(mu=jnp.asarray(mu))))
+    nu = float(sp.nu)
+    assert nu > float(sc.params.nu)  # the eddy viscosity of the random field is in it
+    expect = [c.dt * (c.c0 + mu) / (0.3 * c.h), c.dt * np.sqrt(acc / c.h) / 0.3,
+              c.dt * nu / (0.125 * c.h**2)]  # fmt: skip
+    np.testing.assert_allclose(ratios, expect, rtol=1e-12)
+
+
+def test_a_run_past_the_acoustic_limit_says_so():
+    # The default dt at nx = 8 is the paper's 1e-4 s: 0.34 of the limit at rest, and
+    # below it through the collapse. Near the limit at rest, the flow breaks it.
+    ok = simulate(dam_break(nx=8, precision="float64"), t_end=0.2, save_every=0.05)
+    assert 0.3 < ok.dt_ratios[0] < 1.0 and max(ok.dt_ratios) < 1.0
+    assert not any("step limit" in m for m in ok.log)
+
+    sc = dam_break(nx=8, precision="float64")
+    limit = min(integrate.stable_dt(sc.config, sc.params))
+    sc = dam_break(nx=8, precision="float64", dt=0.98 * limit)
+    res = simulate(sc, t_end=0.2, save_every=0.05)
+    assert res.dt_ratios[0] > 1.0
+    said = [m for m in res.log if "breaks the acoustic step limit" in m]
+    assert len(said) == 1, res.log  # said once, when it first happens
