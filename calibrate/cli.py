@@ -32,6 +32,11 @@ def _common(p):
     p.add_argument("--dt", type=_positive("dt"), default=None, help="time step (s)")
     p.add_argument("--model", default="les")
     p.add_argument(
+        "--wall-shear",
+        action="store_true",
+        help="eq. 27's velocity gradient sees the tank faces as no-slip walls",
+    )
+    p.add_argument(
         "--t-min",
         type=_nonneg("t-min"),
         default=0.0,
@@ -146,6 +151,8 @@ def problem_from_args(a, t_end: float | None = None):
         raise UsageError(f"unknown model {a.model!r}; choose sph, xsph or les")
     if a.precision not in ("float32", "float64"):
         raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
+    if a.wall_shear and a.model != "les":
+        raise UsageError("--wall-shear acts on the eddy viscosity: it needs --model les")
     if a.precision == "float64":
         jax.config.update("jax_enable_x64", True)
     d = expdata.load(a.data, a.length)
@@ -156,8 +163,9 @@ def problem_from_args(a, t_end: float | None = None):
             raise UsageError(f"--t-end {t_end} leaves fewer than two data points")
         d = dataclasses.replace(d, T=d.T[keep], Z=d.Z[keep])
     scene = dam_break(
-        dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt, precision=a.precision
-    )
+        dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt, precision=a.precision,
+        physics_overrides={"wall_shear": True} if a.wall_shear else None,
+    )  # fmt: skip
     if a.dt is not None:
         from jaxsph.integrate import stable_dt
 

@@ -115,6 +115,22 @@ def extend(config: Config, state: State, walls, ghosts):
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
 
 
+def no_slip_velocity(config: Config, state: State, walls, ghosts):
+    """Velocities (P, d) of all points as a wall at rest sees them (Physics.wall_shear):
+    an image through a no-slip face (Config.no_slip) reverses every component, through
+    a slip plane only the normal one; wall particles are at rest."""
+    vel = [state.velocity, jnp.zeros_like(walls)]
+    for image, (a, b) in zip(config.images, _slices(config), strict=True):
+        sign = np.ones(config.dim)
+        for plane in image:
+            if tuple(plane) in config.no_slip:
+                sign = -sign
+            else:
+                sign[plane[0]] = -sign[plane[0]]
+        vel.append(state.velocity[ghosts[a:b]] * jnp.asarray(sign, state.velocity.dtype))
+    return jnp.concatenate(vel)
+
+
 def table_points(config: Config, state: State, walls):
     """What a table build needs: (points (P, d), active (P,) bool or None, ghosts (G,),
     flags). Ghost slots are filled from ``state`` (ghost_parents); slots beyond an

@@ -76,6 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="mirror (ghost pressure plus wall particles, default) or particles "
         "(Monaghan-Kajtar wall particles alone)",
     )
+    r.add_argument(
+        "--wall-shear",
+        action="store_true",
+        help="eq. 27's velocity gradient sees the tank faces as no-slip walls",
+    )
     r.add_argument("--out", required=True, help="output HDF5 file")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     b = sub.add_parser("bench", help="speed against error over a matrix of runs")
@@ -120,6 +125,9 @@ def _scene_from_args(a):
         raise UsageError(f"--nx must be at least 2, not {nx}")
     if a.save_every > a.t_end:
         raise UsageError("--save-every must not exceed --t-end")
+    if a.wall_shear and (a.model != "les" or a.walls != "mirror"):
+        raise UsageError("--wall-shear acts on the eddy viscosity at mirror walls: it needs "
+                         "--model les and --walls mirror")  # fmt: skip
     if a.precision == "float64":
         import jax
 
@@ -128,6 +136,7 @@ def _scene_from_args(a):
     scene = SCENES[a.scene](
         dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
         mirror_walls=a.walls == "mirror",
+        physics_overrides={"wall_shear": True} if a.wall_shear else None,
     )  # fmt: skip
     limit = min(stable_dt(scene.config, scene.params))
     if a.dt is not None:
@@ -162,6 +171,7 @@ def run(a) -> int:
                                               "c0", "rho0")})  # fmt: skip
     attrs.update(t_end=a.t_end, precision=a.precision, version=jaxsph.__version__)
     attrs.update({f"param_{k}": v for k, v in scene.params.as_dict().items()})
+    attrs.update({f"physics_{k}": v for k, v in vars(c.physics).items()})
     kinds = boundary.point_kinds(c)[: c.n_fluid + c.n_wall]
     writer = io.Writer(a.out, attrs=attrs, kinds=kinds, dim=c.dim)
     try:

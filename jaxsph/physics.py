@@ -221,7 +221,11 @@ def rates(
     if ph.viscosity != "none" or ph.artificial:
         nu_ab = params.nu
         if ph.les and ph.viscosity != "none":
-            nu_t = eddy_viscosity(config, params, velocity_gradient(config, v_ab, rho_b, pairs))
+            v_grad = v_ab
+            if ph.wall_shear and config.no_slip:
+                u = boundary.no_slip_velocity(config, state, walls, table.ghosts)
+                v_grad = _minus(v_a, tuple(_gather([u[:, i] for i in range(d)], table.index)))
+            nu_t = eddy_viscosity(config, params, velocity_gradient(config, v_grad, rho_b, pairs))
             nu_t_all = (
                 nu_t if axis_name is None else jax.lax.all_gather(nu_t, axis_name, tiled=True)
             )
@@ -253,6 +257,20 @@ def rates(
         nu = nu + params.alpha * config.c0 * config.h / (2 * (config.dim + 2))
     acc_max = jnp.sqrt(jnp.max(jnp.sum(acc * acc, axis=-1)))
     return out, Speeds(mu=jnp.zeros_like(acc_max), acc=acc_max, nu=jnp.asarray(nu, acc.dtype))
+
+
+def eddy_viscosity_field(config: Config, params: Params, state: State, walls, table: Table):
+    """nu_t (N,) of every fluid particle as ``rates`` computes it (with the walls that
+    Physics.wall_shear shows eq. 27), for plots and tests; m^2/s."""
+    pos, vel, rho = boundary.extend(config, state, walls, table.ghosts)
+    if config.physics.wall_shear and config.no_slip:
+        vel = boundary.no_slip_velocity(config, state, walls, table.ghosts)
+    d = config.dim
+    cols = _gather([pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)] + [rho],
+                   table.index)  # fmt: skip
+    pairs = pair_geometry(config, state.position, tuple(cols[:d]), table.mask)
+    v_ab = _minus(state.velocity, tuple(cols[d : 2 * d]))
+    return eddy_viscosity(config, params, velocity_gradient(config, v_ab, cols[2 * d], pairs))
 
 
 def pair_speed(config: Config, state: State, walls, table: Table, rows: State | None = None):

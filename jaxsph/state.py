@@ -69,6 +69,10 @@ class Physics:
     xsph: particles move with the XSPH-smoothed velocity (eq. 25, explicit form).
     les: Smagorinsky eddy viscosity nu_t = (C_S Delta)^2 |S| added to nu (eq. 26).
     wall_friction: the viscous term also acts between fluid and (resting) wall particles.
+    wall_shear: the eddy viscosity's velocity gradient (eq. 27) sees the no-slip faces
+        (Config.no_slip): their mirror ghosts enter it with velocity -v, the image of
+        a wall at rest, instead of the slip mirror; perfect-slip planes stay slip.
+        Off by default (the calibrations in docs/ ran without it; README).
     gravity: g = 9.81 m/s^2 downwards along axis 1 (y, in 2D and 3D).
     """
 
@@ -79,6 +83,7 @@ class Physics:
     les: bool = True
     wall_friction: bool = True
     gravity: bool = True
+    wall_shear: bool = False
 
     def __post_init__(self):
         if self.viscosity not in ("pi", "morris", "none"):
@@ -168,6 +173,8 @@ class Config:
     wall_beta: float = 2.0
     wall_reach: float | None = None
     planes: tuple[tuple[int, float, int], ...] = ()
+    #: the planes that are no-slip walls (the tank faces), for Physics.wall_shear
+    no_slip: tuple[tuple[int, float, int], ...] = ()
     ghost_caps: tuple[int, ...] = ()
     wall_cell_cap: int = 0
     wall_rows: int = 0

@@ -115,6 +115,7 @@ def assemble(
     box_hi,
     v_scale: float,
     planes=(),
+    no_slip=(),
     ghost_region=None,
     wall_reach=None,
     dtype=jnp.float32,
@@ -127,7 +128,8 @@ def assemble(
     box_lo, box_hi: the region the cell grid covers (points outside are clipped into
     edge cells, which stays correct). v_scale: the speed (m/s) used to choose how many
     steps a neighbour table is reused; a run that moves faster is caught by the skin
-    check and re-run with a shorter interval. planes: mirror planes (Config.planes).
+    check and re-run with a shorter interval. planes: mirror planes (Config.planes);
+    no_slip: those of them that are no-slip walls (Config.no_slip).
     ghost_region: (lo, hi) of the box the fluid can reach, which bounds how many
     particles can be near a plane and so sizes each image's ghost slots (without it,
     every image gets a slot per fluid particle). wall_reach: Config.wall_reach.
@@ -159,6 +161,7 @@ def assemble(
         rebuild_every=1,
         physics=physics,
         planes=tuple(planes),
+        no_slip=tuple(no_slip),
         wall_reach=wall_reach,
         ghost_caps=(fluid.shape[0],) * len(image_sets(planes)),
     )

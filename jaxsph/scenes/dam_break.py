@@ -110,8 +110,8 @@ def _tank_scene(
     dx = L / nx
     wall_h = 4.0 * L
     width, planes, z_span = _slab(dim, dx, layers)
-    if mirror_walls:
-        planes = ((0, 0.0, 1), (0, length, -1), (1, 0.0, 1)) + planes
+    faces = ((0, 0.0, 1), (0, length, -1), (1, 0.0, 1)) if mirror_walls else ()
+    planes = faces + planes
     counts = tuple(fluid_counts) + ((layers,) if dim == 3 else ())
     fluid = lattice(counts, dx)
     c0 = speed_of_sound(depth)
@@ -159,6 +159,7 @@ def _tank_scene(
         box_hi=hi,
         v_scale=v_scale,
         planes=planes,
+        no_slip=faces,
         ghost_region=((0.0,) * dim, (length, wall_h, width)[:dim]),
         wall_reach=WALL_REACH * dx if mirror_walls else None,
         dtype=dtype,
