@@ -11,7 +11,17 @@ import json
 import math
 import sys
 
-from jaxsph.cli import EXIT_BAD_INPUT, EXIT_FAILED, UsageError, _nonneg, _Parser, _positive
+from jaxsph.cli import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    UsageError,
+    _nonneg,
+    _Parser,
+    _positive,
+    add_model_args,
+    check_dt,
+    model_args,
+)
 from jaxsph.driver import SimulationError
 
 
@@ -27,15 +37,9 @@ def _common(p):
         default=None,
         help="column width L (m) of a CSV dataset",
     )
-    p.add_argument("--dim", type=int, default=2)
+    add_model_args(p, precision="float64")
     p.add_argument("--nx", type=int, default=10, help="fluid particles across the column")
     p.add_argument("--dt", type=_positive("dt"), default=None, help="time step (s)")
-    p.add_argument("--model", default="les")
-    p.add_argument(
-        "--wall-shear",
-        action="store_true",
-        help="eq. 27's velocity gradient sees the tank faces as no-slip walls",
-    )
     p.add_argument(
         "--t-min",
         type=_nonneg("t-min"),
@@ -45,7 +49,6 @@ def _common(p):
     p.add_argument(
         "--tau", type=_positive("tau"), default=0.5, help="soft-front temperature in units of dx"
     )
-    p.add_argument("--precision", default="float64")
     p.add_argument("--json", default=None, help="write the result as JSON here")
 
 
@@ -137,24 +140,13 @@ def build_parser():
 
 
 def problem_from_args(a, t_end: float | None = None):
-    import jax
-
     from calibrate import data as expdata
     from calibrate.loss import Problem
     from jaxsph.scenes import dam_break
 
-    if a.dim not in (2, 3):
-        raise UsageError(f"--dim must be 2 or 3, not {a.dim}")
+    overrides = model_args(a)
     if a.nx < 2:
         raise UsageError(f"--nx must be at least 2, not {a.nx}")
-    if a.model not in ("sph", "xsph", "les"):
-        raise UsageError(f"unknown model {a.model!r}; choose sph, xsph or les")
-    if a.precision not in ("float32", "float64"):
-        raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
-    if a.wall_shear and a.model != "les":
-        raise UsageError("--wall-shear acts on the eddy viscosity: it needs --model les")
-    if a.precision == "float64":
-        jax.config.update("jax_enable_x64", True)
     d = expdata.load(a.data, a.length)
     if t_end is not None:
         d = d.window(t_min=0.0)
@@ -164,14 +156,9 @@ def problem_from_args(a, t_end: float | None = None):
         d = dataclasses.replace(d, T=d.T[keep], Z=d.Z[keep])
     scene = dam_break(
         dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt, precision=a.precision,
-        physics_overrides={"wall_shear": True} if a.wall_shear else None,
+        physics_overrides=overrides,
     )  # fmt: skip
-    if a.dt is not None:
-        from jaxsph.integrate import stable_dt
-
-        limit = min(stable_dt(scene.config, scene.params))
-        if a.dt > limit:
-            raise UsageError(f"--dt {a.dt:g} s is above the stability limit {limit:.3g} s")
+    check_dt(scene, a.dt)
     pb = Problem(scene=scene, data=d, t_min=a.t_min, tau_dx=a.tau)
     if len(pb.window.T) < 2:
         raise UsageError("fewer than two data points are left in the window")
@@ -375,9 +362,10 @@ def step_limit_check(pb, params) -> dict[str, float]:
     out = {k: float(r) for k, r in zip(LIMITS, res.dt_ratios, strict=True)}
     print("largest dt / step limit at the fit: "
           + ", ".join(f"{k} {r:.2f}" for k, r in out.items()))  # fmt: skip
-    for msg in res.log:
-        if "step limit" in msg:
-            print(f"note: {msg}")
+    broken = [k for k, r in out.items() if r > 1.0]
+    if broken:
+        print(f"note: dt breaks the {' and '.join(broken)} step limit at the fit; pass a "
+              "smaller --dt to trust it")  # fmt: skip
     return out
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 
@@ -44,6 +45,48 @@ def _nonneg(name):
     return _number(name, strict=False)
 
 
+def add_model_args(p, *, precision: str) -> None:
+    """The options that choose the model, shared by ``jaxsph run`` and ``calibrate``;
+    model_args checks them."""
+    p.add_argument("--dim", type=int, default=2, help="2 or 3 (3: the paper's slab)")
+    p.add_argument("--model", default="les", help="sph, xsph or les")
+    p.add_argument(
+        "--wall-shear",
+        action="store_true",
+        help="eq. 27's velocity gradient sees the tank faces as no-slip walls",
+    )
+    p.add_argument("--precision", default=precision, help="float32 or float64")
+
+
+def model_args(a, walls: str | None = None) -> dict | None:
+    """Check add_model_args' options (UsageError names the first bad one), switch on
+    float64 where asked, and return the scene's physics_overrides. walls: the --walls
+    choice, where the command has one (None: always mirror walls)."""
+    if a.dim not in (2, 3):
+        raise UsageError(f"--dim must be 2 or 3, not {a.dim}")
+    if a.model not in ("sph", "xsph", "les"):
+        raise UsageError(f"unknown model {a.model!r}; choose sph, xsph or les")
+    if a.precision not in ("float32", "float64"):
+        raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
+    if a.wall_shear and (a.model != "les" or walls not in (None, "mirror")):
+        need = "--model les" if walls is None else "--model les and --walls mirror"
+        raise UsageError(f"--wall-shear acts on the eddy viscosity at mirror walls: needs {need}")
+    if a.precision == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    return {"wall_shear": True} if a.wall_shear else None
+
+
+def check_dt(scene, dt: float | None) -> None:
+    """UsageError where a given --dt is above the scene's stability limit at rest."""
+    from jaxsph.integrate import stable_dt
+
+    limit = min(stable_dt(scene.config, scene.params))
+    if dt is not None and dt > limit:
+        raise UsageError(f"--dt {dt:g} s is above the stability limit {limit:.3g} s")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from jaxsph.scenes import SCENES
 
@@ -51,8 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run a scene and write an HDF5 file")
     r.add_argument("scene", help=f"one of: {', '.join(SCENES)}")
-    r.add_argument("--dim", type=int, default=2, help="2 or 3 (3: the paper's slab)")
-    r.add_argument("--model", default="les", help="sph, xsph or les")
+    add_model_args(r, precision="float32")
     g = r.add_mutually_exclusive_group()
     g.add_argument("--nx", type=int, default=None, help="fluid particles across the column")
     g.add_argument("--dx", type=_positive("dx"), default=None, help="particle spacing (m)")
@@ -69,17 +111,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--save-every", type=_positive("save-every"), default=0.02, help="frame interval (s)"
     )
-    r.add_argument("--precision", default="float32", help="float32 or float64")
     r.add_argument(
         "--walls",
         default="mirror",
         help="mirror (ghost pressure plus wall particles, default) or particles "
         "(Monaghan-Kajtar wall particles alone)",
-    )
-    r.add_argument(
-        "--wall-shear",
-        action="store_true",
-        help="eq. 27's velocity gradient sees the tank faces as no-slip walls",
     )
     r.add_argument("--out", required=True, help="output HDF5 file")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -101,19 +137,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _scene_from_args(a):
-    from jaxsph.integrate import stable_dt
     from jaxsph.scenes import KOSHIZUKA_L, SCENES
 
     if a.scene not in SCENES:
         raise UsageError(f"unknown scene {a.scene!r}; choose one of {', '.join(SCENES)}")
-    if a.dim not in (2, 3):
-        raise UsageError(f"--dim must be 2 or 3, not {a.dim}")
-    if a.model not in ("sph", "xsph", "les"):
-        raise UsageError(f"unknown model {a.model!r}; choose sph, xsph or les")
-    if a.precision not in ("float32", "float64"):
-        raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
     if a.walls not in ("mirror", "particles"):
         raise UsageError(f"--walls must be mirror or particles, not {a.walls!r}")
+    overrides = model_args(a, a.walls)
     L = a.column_width or KOSHIZUKA_L
     if a.dx is not None:
         nx = int(round(L / a.dx))
@@ -125,30 +155,14 @@ def _scene_from_args(a):
         raise UsageError(f"--nx must be at least 2, not {nx}")
     if a.save_every > a.t_end:
         raise UsageError("--save-every must not exceed --t-end")
-    if a.wall_shear and (a.model != "les" or a.walls != "mirror"):
-        raise UsageError("--wall-shear acts on the eddy viscosity at mirror walls: it needs "
-                         "--model les and --walls mirror")  # fmt: skip
-    if a.precision == "float64":
-        import jax
-
-        jax.config.update("jax_enable_x64", True)
     params = {k: v for k, v in (("cs", a.cs), ("eps", a.eps)) if v is not None}
     scene = SCENES[a.scene](
         dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
-        mirror_walls=a.walls == "mirror",
-        physics_overrides={"wall_shear": True} if a.wall_shear else None,
+        mirror_walls=a.walls == "mirror", physics_overrides=overrides,
     )  # fmt: skip
-    limit = min(stable_dt(scene.config, scene.params))
+    check_dt(scene, a.dt)
     if a.dt is not None:
-        if a.dt > limit:
-            raise UsageError(f"--dt {a.dt:g} s is above the stability limit {limit:.3g} s")
-        scene = scene.__class__(
-            config=scene.config.replace(dt=a.dt),
-            params=scene.params,
-            state=scene.state,
-            walls=scene.walls,
-            meta=scene.meta,
-        )
+        scene = dataclasses.replace(scene, config=scene.config.replace(dt=a.dt))
     return scene
 
 

@@ -28,7 +28,7 @@ from jax.sharding import PartitionSpec as P
 
 from jaxsph import boundary
 from jaxsph.neighbors import SKIN_EXCEEDED, Table, build_table, build_wall_table
-from jaxsph.physics import Speeds, pair_speed, rates
+from jaxsph.physics import Maxima, pair_speed, rates
 from jaxsph.state import Config, Params, State
 
 Observe = Callable[[Config, State], object]
@@ -52,47 +52,65 @@ def _full(config: Config, local: State) -> State:
     return State(*(jax.lax.all_gather(x, AXIS, tiled=True) for x in local))
 
 
-#: The step limits of section 3, in the order of the ratios that step_ratios returns.
+#: The step limits of section 3, in the order that stable_dt and step_ratios use.
 LIMITS = ("acoustic", "force", "viscous")
 
 
-def step_ratios(config: Config, speeds: Speeds):
-    """dt over each limit of section 3 at the current state, (3,) in LIMITS order:
-    acoustic 0.3 h / (c0 + mu), force 0.3 sqrt(h / |dv/dt|), viscous 0.125 h^2 / nu,
-    with the maxima of physics.Speeds (over all shards). A ratio above 1 breaks it."""
-    sp = Speeds(*(_global_max(config, x) for x in speeds))
-    h, dt = config.h, config.dt
-    return jnp.stack([
-        dt * (config.c0 + sp.mu) / (0.3 * h),
-        dt * jnp.sqrt(sp.acc / h) / 0.3,
-        dt * sp.nu / (0.125 * h**2),
-    ])  # fmt: skip
+def _inverse_limits(config: Config, nu, alpha, mu, acc, nu_t):
+    """1 / each step limit of section 3, in 1/s, in LIMITS order: acoustic
+    (c0 + mu) / (0.3 h), force sqrt(|dv/dt| / h) / 0.3, viscous (nu + nu_t) / (0.125 h^2),
+    the artificial viscosity counting as alpha c0 h / (2 (d + 2)). Plain arithmetic, so
+    it serves Python floats (stable_dt) and traced maxima (step_ratios) alike."""
+    h, ph = config.h, config.physics
+    visc = (nu + nu_t) if ph.viscosity != "none" else 0.0 * nu_t
+    if ph.artificial:
+        visc = visc + alpha * config.c0 * h / (2 * (config.dim + 2))
+    return (config.c0 + mu) / (0.3 * h), (acc / h) ** 0.5 / 0.3, visc / (0.125 * h**2)
+
+
+def stable_dt(config: Config, params: Params, *, v_max: float = 0.0, nu_t_max: float = 0.0):
+    """The step limits of section 3, in s (Python floats): (acoustic, body force,
+    viscous), with the pair term mu = v_max, |dv/dt| = g and nu_t = nu_t_max. With the
+    defaults this is the limit at the start of a run from rest; a limit that nothing
+    sets is math.inf."""
+    acc = config.g if config.physics.gravity else 0.0
+    inv = _inverse_limits(config, float(params.nu), float(params.alpha), v_max, acc, nu_t_max)
+    return tuple(1.0 / float(x) if x > 0 else math.inf for x in inv)
+
+
+def step_ratios(config: Config, params: Params, mu, maxima: Maxima):
+    """dt over each limit of section 3, (3,) in LIMITS order, from the acoustic pair
+    term ``mu`` (physics.pair_speed) and a rate evaluation's Maxima, each reduced over
+    all shards. A ratio above 1 breaks that limit."""
+    mu, acc, nu_t = (_global_max(config, x) for x in (mu, *maxima))
+    inv = _inverse_limits(config, params.nu, params.alpha, mu, acc, nu_t)
+    return config.dt * jnp.stack([jnp.asarray(x, mu.dtype) for x in inv])
 
 
 def pc_step(config: Config, params: Params, state: State, walls, table: Table,
-            speeds: bool = False):  # fmt: skip
+            maxima: bool = False):  # fmt: skip
     """One predictor-corrector step (section 3; Monaghan 1989).
 
     predict phi^{n+1/2} = phi^n + dt/2 R(phi^n); correct phi^{n+1/2} = phi^n +
     dt/2 R(phi^{n+1/2}); final phi^{n+1} = 2 phi^{n+1/2} - phi^n. Positions move with
     the XSPH velocity where XSPH is on. Inside a sharded rollout ``state`` and
     ``table`` are this shard's rows; partners come from the all-gathered state.
-    With ``speeds`` it returns (new state, the Speeds of phi^n from the predictor's rate
-    evaluation, with mu = 0: physics.pair_speed supplies it).
+    With ``maxima`` it returns (new state, the physics.Maxima of phi^n from the
+    predictor's rate evaluation).
     """
     half = 0.5 * config.dt
     axis = AXIS if _sharded(config) else None
 
-    def rate(s, speeds=False):
+    def rate(s, maxima=False):
         return rates(config, params, _full(config, s), walls, table, rows=s, axis_name=axis,
-                     speeds=speeds)  # fmt: skip
+                     maxima=maxima)  # fmt: skip
 
-    r0, sp = rate(state, True) if speeds else (rate(state), None)
+    r0, mx = rate(state, True) if maxima else (rate(state), None)
     mid = _axpy(half, state, r0)
     corrected = _axpy(half, state, rate(mid))
     new = State(*(2.0 * c - s for c, s in zip(corrected, state, strict=True)))
     new = boundary.reflect_into_fluid_side(config, new) if config.planes else new
-    return (new, sp) if speeds else new
+    return (new, mx) if maxima else new
 
 
 def neighbor_table(config: Config, state: State, walls, query_start=0, n_query=None) -> Table:
@@ -208,21 +226,22 @@ def advance(
         # d2: the largest squared displacement since the build (over all shards);
         # last2: this shard's largest squared displacement in the last step.
         s, table, x0, d2, last2, n_builds, flags, worst = carry
-        if every_step:
+        if every_step:  # the carried table is the one built for s
             need = jnp.asarray(True)
-            table, x0 = build(s)
         else:
             move2 = jnp.maximum(last2, config.dt**2 * _max_norm2(s.velocity))
             u = jnp.sqrt(_global_max(config, move2))
             need = jnp.sqrt(d2) + margin * u > limit
             table, x0 = jax.lax.cond(need, build, lambda _: (table, x0), s)
-        new, sp = pc_step(config, params, s, walls, table, speeds=True)
+        new, mx = pc_step(config, params, s, walls, table, maxima=True)
         last2 = _max_norm2(new.position - s.position)
         d2 = _global_max(config, _max_norm2(new.position - x0))
         flags = flags | table.flags | jnp.where(d2 > limit**2, SKIN_EXCEEDED, 0)
+        if every_step:
+            table, x0 = build(new)
         n_builds = n_builds + need.astype(jnp.int32)
-        worst = Speeds(*(jnp.maximum(a, b) for a, b in zip(worst, sp, strict=True)))
-        return (new, None if every_step else table, x0, d2, last2, n_builds, flags, worst), None
+        worst = Maxima(*(jnp.maximum(a, b) for a, b in zip(worst, mx, strict=True)))
+        return (new, table, x0, d2, last2, n_builds, flags, worst), None
 
     def one(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=obs_every)
@@ -230,25 +249,22 @@ def advance(
         # The pair term of the acoustic limit at the observed state (pair_speed: once
         # an interval, not every step), the other maxima over the interval's steps.
         s, table, worst = carry[0], carry[1], carry[-1]
-        table = _table(config, s, walls) if table is None else table
-        worst = worst._replace(mu=pair_speed(config, _full(config, s), walls, table, rows=s))
-        zeros = Speeds(*(jnp.zeros_like(x) for x in worst))
-        return (*carry[:-1], zeros), (obs, step_ratios(config, worst))
+        mu = pair_speed(config, _full(config, s), walls, table, rows=s)
+        zeros = Maxima(*(jnp.zeros_like(x) for x in worst))
+        return (*carry[:-1], zeros), (obs, step_ratios(config, params, mu, worst))
 
     def scan(params, state, walls):
         zero = jnp.zeros_like(state.position[0, 0])
-        worst = Speeds(zero, zero, zero)
-        if every_step:  # each step builds its own table: none is carried
-            carry = (state, None, state.position, zero, zero, jnp.int32(0), jnp.int32(0))
-        else:
-            table = _table(config, state, walls)
-            carry = (state, table, state.position, zero, zero, jnp.int32(1), table.flags)
-        (state, *_, n_builds, flags, _), (obs, worst) = jax.lax.scan(
-            one, (*carry, worst), None, length=n_obs
+        table = _table(config, state, walls)
+        # In every-step mode each step builds the table of its new state, so the count
+        # is one build a step (the first step's is this initial one).
+        carry = (state, table, state.position, zero, zero, jnp.int32(1), table.flags)
+        (state, *_, n_builds, flags, _), (obs, ratios) = jax.lax.scan(
+            one, (*carry, Maxima(zero, zero)), None, length=n_obs
         )
         # Every step's table and skin bits are in flags, and the skin test is global;
         # the table's overflow bits are per shard. The ratios are global maxima.
-        return state, obs, _global_max(config, flags.astype(jnp.int32)), n_builds, worst
+        return state, obs, _global_max(config, flags.astype(jnp.int32)), n_builds, ratios
 
     return _on_mesh(config, scan, (P(), P(), P()))(params, state, walls)
 
@@ -360,19 +376,3 @@ def _on_mesh(config: Config, scan, extra_out):
         # through all_gather.
         check_vma=False,
     )
-
-
-def stable_dt(config: Config, params: Params, *, v_max: float = 0.0, nu_t_max: float = 0.0):
-    """The step limits of section 3, in s: (acoustic, body force, viscous).
-
-    acoustic 0.3 h / (c0 + v_max); force 0.3 sqrt(h / g); viscous 0.125 h^2 / (nu + nu_t).
-    With v_max = 0 this is the limit at the start of a run from rest.
-    """
-    h = config.h
-    acoustic = 0.3 * h / (config.c0 + v_max)
-    force = 0.3 * math.sqrt(h / config.g) if config.physics.gravity else math.inf
-    nu = float(params.nu) + nu_t_max if config.physics.viscosity != "none" else 0.0
-    if config.physics.artificial:
-        nu += float(params.alpha) * config.c0 * h / (2 * (config.dim + 2))
-    viscous = 0.125 * h**2 / nu if nu > 0 else math.inf
-    return acoustic, force, viscous

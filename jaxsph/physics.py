@@ -35,16 +35,14 @@ class Rates(NamedTuple):
     density: jax.Array
 
 
-class Speeds(NamedTuple):
-    """The largest values that section 3's step limits depend on, over a table's rows
-    (scalars): mu = max_ab |h v_ab . r_ab / (r_ab^2 + eta^2)| (m/s) over fluid and ghost
-    partners (pair_speed), acc = max_a |dv_a/dt| (m/s^2, gravity and wall forces
-    included) and nu = the largest physical plus eddy viscosity (m^2/s; the artificial
-    viscosity counts as alpha c0 h / (2 (d + 2)), as in integrate.stable_dt)."""
+class Maxima(NamedTuple):
+    """What a rate evaluation knows of section 3's step limits, over its table's rows
+    (scalars): acc = max_a |dv_a/dt| (m/s^2, gravity and wall forces included) and
+    nu_t = max_a nu_t,a (m^2/s; zero without the eddy viscosity). The limits'
+    velocity term comes from ``pair_speed``; integrate.step_ratios combines them."""
 
-    mu: jax.Array
     acc: jax.Array
-    nu: jax.Array
+    nu_t: jax.Array
 
 
 def pressure(config: Config, density):
@@ -176,6 +174,49 @@ def wall_acceleration(config: Config, params: Params, x_a, v_a, rho_a, nu_t_a, w
     return _pair_sum(pairs, v_ab, c_grad, c_vel, c_wall)
 
 
+class Partners(NamedTuple):
+    """The table rows' own values and what their partners contribute, over (N, K)."""
+
+    x_a: jax.Array  # (N, d) positions
+    v_a: jax.Array  # (N, d) velocities
+    rho_a: jax.Array  # (N,) densities
+    v_ab: Vec  # v_a - v_b
+    rho_b: jax.Array
+    pr_b: jax.Array  # p_b / rho_b^2
+    vr: jax.Array  # v_ab . r_ab
+    pairs: Pairs
+
+
+def partners(config: Config, state: State, walls, table: Table, rows: State | None = None):
+    """Gather the partners of ``table``'s rows (``rows``, all of ``state`` by default):
+    fluid particles and ghosts (boundary.py), with their pair geometry. The EOS power
+    is taken per particle, not per pair; a field that a caller leaves unused is not
+    computed under jit."""
+    d = config.dim
+    pos, vel, rho = boundary.extend(config, state, walls, table.ghosts)
+    columns = [pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)]
+    gathered = _gather(columns + [rho, pressure(config, rho) / rho**2], table.index)
+    x_b, v_b = tuple(gathered[:d]), tuple(gathered[d : 2 * d])
+    x_a, v_a, rho_a = rows if rows is not None else state
+    pairs = pair_geometry(config, x_a, x_b, table.mask)
+    v_ab = _minus(v_a, v_b)
+    return Partners(x_a, v_a, rho_a, v_ab, gathered[2 * d], gathered[2 * d + 1],
+                    _dot(v_ab, pairs.r_ab), pairs)  # fmt: skip
+
+
+def _eddy_viscosity(config: Config, params: Params, state: State, walls, table: Table,
+                    p: Partners):  # fmt: skip
+    """nu_t (N,) of the table's rows from eq. 27's velocity gradient: over the fluid and
+    ghost partners, whose velocities are the no-slip ones at the tank faces where
+    Physics.wall_shear asks for it (boundary.no_slip_velocity)."""
+    v_grad = p.v_ab
+    if config.physics.wall_shear and config.no_slip:
+        u = boundary.no_slip_velocity(config, state, walls, table.ghosts)
+        u_b = _gather([u[:, i] for i in range(config.dim)], table.index)
+        v_grad = _minus(p.v_a, tuple(u_b))
+    return eddy_viscosity(config, params, velocity_gradient(config, v_grad, p.rho_b, p.pairs))
+
+
 def rates(
     config: Config,
     params: Params,
@@ -184,31 +225,21 @@ def rates(
     table: Table,
     rows: State | None = None,
     axis_name: str | None = None,
-    speeds: bool = False,
-) -> Rates | tuple[Rates, Speeds]:
+    maxima: bool = False,
+) -> Rates | tuple[Rates, Maxima]:
     """Right-hand sides of eqs. (12), (18) and (20) for the fluid particles of ``table``.
 
     walls: (Nw, d) wall positions. table: neighbours of the fluid particles among all
     points (see boundary.py for the layout), and their wall partners. By default the
     table covers every fluid particle; inside a shard_map it covers one shard's
     ``rows`` (their State), and ``axis_name`` names the mesh axis over which the eddy
-    viscosity is all-gathered. With ``speeds`` it returns (Rates, Speeds): the maxima
-    that the step limits need, for this table's rows.
+    viscosity is all-gathered. With ``maxima`` it returns (Rates, Maxima): what the
+    step limits need, for this table's rows.
     """
     ph = config.physics
     m = config.mass
-    d = config.dim
-    pos, vel, rho = boundary.extend(config, state, walls, table.ghosts)
-    # Everything a partner contributes: position, velocity, density and p / rho^2 (the
-    # EOS power is taken per particle, not per pair).
-    columns = [pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)]
-    gathered = _gather(columns + [rho, pressure(config, rho) / rho**2], table.index)
-    x_b, v_b = tuple(gathered[:d]), tuple(gathered[d : 2 * d])
-    rho_b, pr_b = gathered[2 * d], gathered[2 * d + 1]
-    x_a, v_a, rho_a = rows if rows is not None else state
-    pairs = pair_geometry(config, x_a, x_b, table.mask)
-    v_ab = _minus(v_a, v_b)
-    vr = _dot(v_ab, pairs.r_ab)
+    p = partners(config, state, walls, table, rows)
+    x_a, v_a, rho_a, v_ab, rho_b, pr_b, vr, pairs = p
 
     # Every pair term is a coefficient times grad W, v_ab or r_ab, summed over partners.
     # Continuity (eq. 18 without the density-correlation term), with raw velocities;
@@ -221,11 +252,7 @@ def rates(
     if ph.viscosity != "none" or ph.artificial:
         nu_ab = params.nu
         if ph.les and ph.viscosity != "none":
-            v_grad = v_ab
-            if ph.wall_shear and config.no_slip:
-                u = boundary.no_slip_velocity(config, state, walls, table.ghosts)
-                v_grad = _minus(v_a, tuple(_gather([u[:, i] for i in range(d)], table.index)))
-            nu_t = eddy_viscosity(config, params, velocity_gradient(config, v_grad, rho_b, pairs))
+            nu_t = _eddy_viscosity(config, params, state, walls, table, p)
             nu_t_all = (
                 nu_t if axis_name is None else jax.lax.all_gather(nu_t, axis_name, tiled=True)
             )
@@ -248,46 +275,28 @@ def rates(
     if ph.gravity:
         acc = acc.at[:, 1].add(-config.g)
     out = Rates(position=dx, velocity=acc, density=drho)
-    if not speeds:
+    if not maxima:
         return out
-    nu = params.nu if ph.viscosity != "none" else jnp.zeros_like(params.nu)
-    if nu_t is not None:
-        nu = nu + jnp.max(nu_t)
-    if ph.artificial:
-        nu = nu + params.alpha * config.c0 * config.h / (2 * (config.dim + 2))
     acc_max = jnp.sqrt(jnp.max(jnp.sum(acc * acc, axis=-1)))
-    return out, Speeds(mu=jnp.zeros_like(acc_max), acc=acc_max, nu=jnp.asarray(nu, acc.dtype))
+    nu_t_max = jnp.zeros_like(acc_max) if nu_t is None else jnp.max(nu_t).astype(acc.dtype)
+    return out, Maxima(acc=acc_max, nu_t=nu_t_max)
 
 
 def eddy_viscosity_field(config: Config, params: Params, state: State, walls, table: Table):
-    """nu_t (N,) of every fluid particle as ``rates`` computes it (with the walls that
-    Physics.wall_shear shows eq. 27), for plots and tests; m^2/s."""
-    pos, vel, rho = boundary.extend(config, state, walls, table.ghosts)
-    if config.physics.wall_shear and config.no_slip:
-        vel = boundary.no_slip_velocity(config, state, walls, table.ghosts)
-    d = config.dim
-    cols = _gather([pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)] + [rho],
-                   table.index)  # fmt: skip
-    pairs = pair_geometry(config, state.position, tuple(cols[:d]), table.mask)
-    v_ab = _minus(state.velocity, tuple(cols[d : 2 * d]))
-    return eddy_viscosity(config, params, velocity_gradient(config, v_ab, cols[2 * d], pairs))
+    """nu_t (N,) of every fluid particle as ``rates`` computes it, for plots and tests;
+    m^2/s."""
+    p = partners(config, state, walls, table)
+    return _eddy_viscosity(config, params, state, walls, table, p)
 
 
 def pair_speed(config: Config, state: State, walls, table: Table, rows: State | None = None):
-    """Speeds.mu: max_ab |h v_ab . r_ab / (r_ab^2 + eta^2)| over the table's fluid and
-    ghost pairs closer than 2h (m/s), the velocity term of the acoustic step limit.
+    """max_ab |h v_ab . r_ab / (r_ab^2 + eta^2)| over the table's fluid and ghost pairs
+    closer than 2h (m/s), the velocity term of the acoustic step limit.
 
     Apart from ``rates``: inside the rate function this one extra reduction over the
     pairs cost 20-25 % of a 2D nx = 20 `sph` step (it broke a fusion), so the forward
     run takes it once per observation interval instead of every step."""
-    pos, vel, _ = boundary.extend(config, state, walls, table.ghosts)
-    d = config.dim
-    gathered = _gather([pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)],
-                       table.index)  # fmt: skip
-    x_a, v_a, _ = rows if rows is not None else state
-    r_ab = _minus(x_a, tuple(gathered[:d]))
-    r2 = _dot(r_ab, r_ab)
-    vr = _dot(_minus(v_a, tuple(gathered[d:])), r_ab)
-    near = table.mask & (r2 > 0.0) & (r2 < (2.0 * config.h) ** 2)  # in the kernel's support
-    mu = jnp.where(near, jnp.abs(vr) / (r2 + 0.01 * config.h**2), 0.0)
+    p = partners(config, state, walls, table, rows)
+    near = p.pairs.valid & (p.pairs.r2 < (2.0 * config.h) ** 2)  # in the kernel's support
+    mu = jnp.where(near, jnp.abs(p.vr) / (p.pairs.r2 + 0.01 * config.h**2), 0.0)
     return config.h * jnp.max(mu)

@@ -7,7 +7,7 @@ import pytest
 
 from jaxsph import integrate
 from jaxsph.driver import simulate
-from jaxsph.physics import pair_speed, rates
+from jaxsph.physics import eddy_viscosity_field, pair_speed, rates
 from jaxsph.scenes import dam_break, fluid_blob
 
 
@@ -24,18 +24,24 @@ def test_step_ratios_equal_brute_force_on_a_random_blob():
     assert mu > 0.5  # random velocities of 0.5 m/s: the pair term is not small
     assert float(pair_speed(c, s, sc.walls, table)) == pytest.approx(mu, rel=1e-12)
 
-    out, sp = rates(c, sc.params, s, sc.walls, table, speeds=True)
+    out, mx = rates(c, sc.params, s, sc.walls, table, maxima=True)
     acc = np.max(np.linalg.norm(np.asarray(out.velocity), axis=1))
-    assert float(sp.acc) == pytest.approx(acc, rel=1e-12)
-    _, sp2 = integrate.pc_step(c, sc.params, s, sc.walls, table, speeds=True)
-    assert float(sp2.acc) == pytest.approx(acc, rel=1e-12)  # the predictor's, at phi^n
+    assert float(mx.acc) == pytest.approx(acc, rel=1e-12)
+    _, mx2 = integrate.pc_step(c, sc.params, s, sc.walls, table, maxima=True)
+    assert float(mx2.acc) == pytest.approx(acc, rel=1e-12)  # the predictor's, at phi^n
+    nu_t = np.asarray(eddy_viscosity_field(c, sc.params, s, sc.walls, table))
+    assert float(mx.nu_t) == pytest.approx(nu_t.max(), rel=1e-12) and nu_t.max() > 0
 
-    ratios = np.asarray(integrate.step_ratios(c, sp._replace(mu=jnp.asarray(mu))))
-    nu = float(sp.nu)
-    assert nu > float(sc.params.nu)  # the eddy viscosity of the random field is in it
+    ratios = np.asarray(integrate.step_ratios(c, sc.params, jnp.asarray(mu), mx))
+    nu = float(sc.params.nu) + nu_t.max()
     expect = [c.dt * (c.c0 + mu) / (0.3 * c.h), c.dt * np.sqrt(acc / c.h) / 0.3,
               c.dt * nu / (0.125 * c.h**2)]  # fmt: skip
     np.testing.assert_allclose(ratios, expect, rtol=1e-12)
+    # stable_dt is the same formula on host floats, with |dv/dt| = g.
+    lim = integrate.stable_dt(c, sc.params, v_max=mu, nu_t_max=float(nu_t.max()))
+    force = 0.3 * np.sqrt(c.h / c.g) if c.physics.gravity else np.inf
+    np.testing.assert_allclose([c.dt / lim[0], lim[1], c.dt / lim[2]],
+                               [expect[0], force, expect[2]], rtol=1e-12)  # fmt: skip
 
 
 def test_a_run_past_the_acoustic_limit_says_so():
