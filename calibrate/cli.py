@@ -149,11 +149,9 @@ def problem_from_args(a, t_end: float | None = None):
         raise UsageError(f"--nx must be at least 2, not {a.nx}")
     d = expdata.load(a.data, a.length)
     if t_end is not None:
-        d = d.window(t_min=0.0)
-        keep = d.t <= t_end
-        if keep.sum() < 2:
+        d = d.window(t_max=t_end)
+        if len(d.T) < 2:
             raise UsageError(f"--t-end {t_end} leaves fewer than two data points")
-        d = dataclasses.replace(d, T=d.T[keep], Z=d.Z[keep])
     scene = dam_break(
         dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt, precision=a.precision,
         physics_overrides=overrides,

@@ -36,9 +36,10 @@ class Dataset:
         """Times in s."""
         return self.T / math.sqrt(2.0 * G / self.L)
 
-    def window(self, z_max: float = Z_WINDOW, t_min: float = 0.0) -> Dataset:
-        """Points with Z <= z_max (front clear of the far wall) and t >= t_min."""
-        keep = (self.Z <= z_max) & (self.t >= t_min)
+    def window(self, z_max: float = Z_WINDOW, t_min: float = 0.0,
+               t_max: float = math.inf) -> Dataset:  # fmt: skip
+        """Points with Z <= z_max (front clear of the far wall) and t_min <= t <= t_max."""
+        keep = (self.Z <= z_max) & (self.t >= t_min) & (self.t <= t_max)
         return dataclasses.replace(self, T=self.T[keep], Z=self.Z[keep])
 
 

@@ -164,23 +164,24 @@ def run_row(spec: dict) -> dict:
     row["fraction_of_gather_limit"] = row["slots_per_s"] / limit
     row["grad_over_forward"] = row["forward_mode_over_forward"] = None
     if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX[spec.get("matrix", "full")]:
-        ratios = grad_ratio(sc, GRAD_PARAMS[spec["model"]])
+        ratios = grad_ratio(sc, GRAD_PARAMS[spec["model"]], spec["t_end"])
         row["grad_over_forward"], row["forward_mode_over_forward"] = ratios
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     row["peak_device_mb"] = peak_device_mb()
     return row
 
 
-def grad_ratio(scene, names) -> tuple[float, float]:
+def grad_ratio(scene, names, t_end: float) -> tuple[float, float]:
     """Times of one calibration-loss gradient (with respect to ``names``) by reverse
     mode and by forward mode (calibrate.loss.value_and_grad), each over one forward
-    loss; all compiled first."""
+    loss; all compiled first. The loss takes the data up to the row's t_end (all of
+    Koshizuka & Oka's 0.27 s at the matrix's 0.3 s)."""
     import jax
 
     from calibrate import data as expdata
     from calibrate.loss import Problem, make_loss, value_and_grad
 
-    pb = Problem(scene=scene, data=expdata.load("koshizuka-oka-1996"))
+    pb = Problem(scene=scene, data=expdata.load("koshizuka-oka-1996").window(t_max=t_end))
     theta = {k: getattr(scene.params, k) for k in names}
     fns = [jax.jit(make_loss(pb)), value_and_grad(pb, "reverse"), value_and_grad(pb, "forward")]
     times = []

@@ -2,6 +2,7 @@
 
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -47,7 +48,7 @@ def test_best_shift_recovers_a_known_delay_and_minimises_the_loss():
         t0 = float(best_shift(pb, t, x))
         assert t0 == pytest.approx(delay, abs=2e-4)
         grid = np.linspace(*pb.t0_range, 2001)
-        brute = min(float(loss_from_history(pb, t, x, s)) for s in grid)
+        brute = float(jnp.min(jax.vmap(loss_from_history, (None, None, None, 0))(pb, t, x, grid)))
         assert float(loss_from_history(pb, t, x, t0)) <= brute + 1e-6
     # A front behind the data would need t0 < 0, which the bounds exclude.
     x = jnp.interp(t - 0.01, jnp.asarray(d.t), jnp.asarray(d.Z)) * d.L
@@ -68,8 +69,11 @@ def test_gradcheck_ad_matches_finite_differences(tmp_path):
         assert p["ad_forward"] == pytest.approx(p["ad"], rel=1e-9, abs=1e-12)
 
 
-@pytest.mark.parametrize("mode", ["reverse", "forward"])
-def test_synthetic_twin_recovers_cs(tmp_path, mode):
+def test_synthetic_twin_recovers_cs(tmp_path):
+    """The fit loop against a twin, in forward mode: it takes half the time of reverse
+    mode here, and the two give the same derivative (gradcheck's test, to 1e-9; the
+    profile's test, the JVP against reverse mode)."""
+    mode = "forward"
     out = tmp_path / "fit.json"
     rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0.2",
                          "--init-cs", "0.1", "--params", "cs", "--iterations", "12",

@@ -17,7 +17,7 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.
 #: Overrides run after each notebook's parameter cell.
 SMALLER = {
     "01_dam_break": "T_END = 0.4",
-    "02_sensitivity": "T_END = 0.35\nCS_VALUES = (0.0, 0.13, 0.3)",
+    "02_sensitivity": "NX = 6\nT_END = 0.35\nCS_VALUES = (0.0, 0.13, 0.3)",
     "03_calibration": "NX = 6\nITERATIONS = 2\nCS_GRID_N = 3\nSMOOTH, MEMBERS = 0.03, 2",
 }
 
