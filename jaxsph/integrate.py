@@ -256,8 +256,9 @@ def advance(
     def scan(params, state, walls):
         zero = jnp.zeros_like(state.position[0, 0])
         table = _table(config, state, walls)
-        # In every-step mode each step builds the table of its new state, so the count
-        # is one build a step (the first step's is this initial one).
+        # In every-step mode each step builds the table of its new state, so a call
+        # counts n_steps + 1 builds: this initial one, and one after each step (the
+        # last serves only the interval's pair term).
         carry = (state, table, state.position, zero, zero, jnp.int32(1), table.flags)
         (state, *_, n_builds, flags, _), (obs, ratios) = jax.lax.scan(
             one, (*carry, Maxima(zero, zero)), None, length=n_obs
