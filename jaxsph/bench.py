@@ -174,8 +174,9 @@ def run_row(spec: dict) -> dict:
 def grad_ratio(scene, names, t_end: float) -> tuple[float, float]:
     """Times of one calibration-loss gradient (with respect to ``names``) by reverse
     mode and by forward mode (calibrate.loss.value_and_grad), each over one forward
-    loss; all compiled first. The loss takes the data up to the row's t_end (all of
-    Koshizuka & Oka's 0.27 s at the matrix's 0.3 s)."""
+    loss; each compiled ahead of time (lowered and compiled, not run), then run once
+    and timed. The loss takes the data up to the row's t_end (all of Koshizuka & Oka's
+    0.27 s at the matrix's 0.3 s)."""
     import jax
 
     from calibrate import data as expdata
@@ -186,7 +187,9 @@ def grad_ratio(scene, names, t_end: float) -> tuple[float, float]:
     fns = [jax.jit(make_loss(pb)), value_and_grad(pb, "reverse"), value_and_grad(pb, "forward")]
     times = []
     for fn in fns:
-        jax.block_until_ready(fn(theta))
+        # A warm-up call would run each function once more untimed: 50 s of the 175 s
+        # that this took on a quick `les` row (2D nx = 10, float32, a slow day).
+        fn = fn.lower(theta).compile()
         t = time.perf_counter()
         jax.block_until_ready(fn(theta))
         times.append(time.perf_counter() - t)
