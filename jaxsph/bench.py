@@ -32,6 +32,10 @@ FULL = {
 QUICK = {"2d_nx": (10, 20), "3d": False, "models": ("sph", "xsph", "les"),
          "precisions": ("float32",)}  # fmt: skip
 GRAD_MAX_NX = {"quick": 10, "full": 20}
+#: The gradients each matrix times: the quick one only the fit's default (reverse mode),
+#: which is 2-3 minutes of a quick row's gradient timing on a slow day less (forward
+#: mode took 40 of the 175 s of a 2D nx = 10 `les` row's gradient timing, session 12).
+GRAD_MODES = {"quick": ("reverse",), "full": ("reverse", "forward")}
 #: The parameters each model's gradient is taken with respect to (terms that are off
 #: are not compiled, so their parameters have no gradient).
 GRAD_PARAMS = {"sph": ("alpha",), "xsph": ("eps", "nu"), "les": ("cs", "eps")}
@@ -164,18 +168,20 @@ def run_row(spec: dict) -> dict:
     row["fraction_of_gather_limit"] = row["slots_per_s"] / limit
     row["grad_over_forward"] = row["forward_mode_over_forward"] = None
     if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX[spec.get("matrix", "full")]:
-        ratios = grad_ratio(sc, GRAD_PARAMS[spec["model"]], spec["t_end"])
-        row["grad_over_forward"], row["forward_mode_over_forward"] = ratios
+        modes = GRAD_MODES[spec.get("matrix", "full")]
+        ratios = grad_ratio(sc, GRAD_PARAMS[spec["model"]], spec["t_end"], modes)
+        row["grad_over_forward"] = ratios["reverse"]
+        row["forward_mode_over_forward"] = ratios.get("forward")
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     row["peak_device_mb"] = peak_device_mb()
     return row
 
 
-def grad_ratio(scene, names, t_end: float) -> tuple[float, float]:
-    """Times of one calibration-loss gradient (with respect to ``names``) by reverse
-    mode and by forward mode (calibrate.loss.value_and_grad), each over one forward
-    loss; each compiled ahead of time (lowered and compiled, not run), then run once
-    and timed. The loss takes the data up to the row's t_end (all of Koshizuka & Oka's
+def grad_ratio(scene, names, t_end: float, modes=("reverse", "forward")) -> dict:
+    """Times of one calibration-loss gradient (with respect to ``names``) in each of
+    ``modes`` (calibrate.loss.value_and_grad), each over one forward loss, by mode;
+    each compiled ahead of time (lowered and compiled, not run), then run once and
+    timed. The loss takes the data up to the row's t_end (all of Koshizuka & Oka's
     0.27 s at the matrix's 0.3 s)."""
     import jax
 
@@ -184,7 +190,7 @@ def grad_ratio(scene, names, t_end: float) -> tuple[float, float]:
 
     pb = Problem(scene=scene, data=expdata.load("koshizuka-oka-1996").window(t_max=t_end))
     theta = {k: getattr(scene.params, k) for k in names}
-    fns = [jax.jit(make_loss(pb)), value_and_grad(pb, "reverse"), value_and_grad(pb, "forward")]
+    fns = [jax.jit(make_loss(pb))] + [value_and_grad(pb, m) for m in modes]
     times = []
     for fn in fns:
         # A warm-up call would run each function once more untimed: 50 s of the 175 s
@@ -193,7 +199,7 @@ def grad_ratio(scene, names, t_end: float) -> tuple[float, float]:
         t = time.perf_counter()
         jax.block_until_ready(fn(theta))
         times.append(time.perf_counter() - t)
-    return times[1] / times[0], times[2] / times[0]
+    return {m: t / times[0] for m, t in zip(modes, times[1:], strict=True)}
 
 
 def matrix(quick: bool, nx=None, precisions=None) -> list[dict]:

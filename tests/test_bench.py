@@ -19,7 +19,7 @@ def test_a_row_counts_the_neighbours_the_lattice_has():
     number of partners within 2h (ghosts included, walls in their own table) at most
     the 20 lattice points within 2h = 2.6 dx of an interior particle, and well above
     what a table missing its ghosts or a cell ring would give."""
-    spec = dict(dim=2, nx=10, model="sph", precision="float32", t_end=0.05, matrix="quick")
+    spec = dict(dim=2, nx=10, model="sph", precision="float32", t_end=0.05, matrix="full")
     row = bench.run_row(spec)
     assert row["steps"] == 500 and row["n_fluid"] == 200
     assert 15.0 < row["neighbours_within_2h"] <= 20.5
