@@ -52,8 +52,10 @@ def add_model_args(p, *, precision: str) -> None:
     p.add_argument("--model", default="les", help="sph, xsph or les")
     p.add_argument(
         "--wall-shear",
-        action="store_true",
-        help="eq. 27's velocity gradient sees the tank faces as no-slip walls",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="eq. 27's velocity gradient sees the tank faces as no-slip walls "
+        "(default: on for --model les with mirror walls)",
     )
     p.add_argument("--precision", default=precision, help="float32 or float64")
 
@@ -75,7 +77,7 @@ def model_args(a, walls: str | None = None) -> dict | None:
         import jax
 
         jax.config.update("jax_enable_x64", True)
-    return {"wall_shear": True} if a.wall_shear else None
+    return None if a.wall_shear is None else {"wall_shear": a.wall_shear}
 
 
 def check_dt(scene, dt: float | None) -> None:

@@ -71,8 +71,11 @@ class Physics:
     wall_friction: the viscous term also acts between fluid and (resting) wall particles.
     wall_shear: the eddy viscosity's velocity gradient (eq. 27) sees the no-slip faces
         (Config.no_slip): their mirror ghosts enter it with velocity -v, the image of
-        a wall at rest, instead of the slip mirror; perfect-slip planes stay slip.
-        Off by default (the calibrations in docs/ ran without it; README).
+        a wall at rest, instead of the slip mirror; perfect-slip planes stay slip. On
+        in the `les` model: the paper's walls are no-slip, and the wall friction already
+        treats them so; off, a shear over the bed gives the bed row 0.45 of its nu_t
+        (tests/test_wall_shear.py). The calibrations in docs/ before session 13 ran
+        without it (README, "Known limitations").
     gravity: g = 9.81 m/s^2 downwards along axis 1 (y, in 2D and 3D).
     """
 
@@ -83,7 +86,7 @@ class Physics:
     les: bool = True
     wall_friction: bool = True
     gravity: bool = True
-    wall_shear: bool = False
+    wall_shear: bool = True
 
     def __post_init__(self):
         if self.viscosity not in ("pi", "morris", "none"):
@@ -96,9 +99,9 @@ def preset(model: str, **overrides) -> Physics:
     """The paper's three models: 'sph' (Monaghan's original, Fig. 4), 'xsph' and 'les'
     (the paper's proposal, Fig. 5). Keyword overrides switch single terms."""
     if model == "sph":
-        base = Physics(viscosity="none", artificial=True, xsph=False, les=False)
+        base = Physics(viscosity="none", artificial=True, xsph=False, les=False, wall_shear=False)
     elif model == "xsph":
-        base = Physics(viscosity="pi", artificial=False, xsph=True, les=False)
+        base = Physics(viscosity="pi", artificial=False, xsph=True, les=False, wall_shear=False)
     elif model == "les":
         base = Physics(viscosity="pi", artificial=False, xsph=True, les=True)
     else:

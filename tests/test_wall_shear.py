@@ -1,7 +1,10 @@
 """Physics.wall_shear: the eddy viscosity's velocity gradient sees the tank faces as
 no-slip walls. A linear shear u = (G y, 0) over the bed is the field that a wall at
 rest at y = 0 continues across the face; with no-slip mirror ghosts the bed row gets
-the interior's nu_t, with the slip mirror (the default) less than half of it."""
+the interior's nu_t, with the slip mirror (the default before session 13) less than
+half of it."""
+
+import argparse
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +12,7 @@ import numpy as np
 import pytest
 
 from jaxsph import integrate
-from jaxsph.cli import main
+from jaxsph.cli import UsageError, main, model_args
 from jaxsph.physics import eddy_viscosity_field
 from jaxsph.scenes import dam_break
 
@@ -48,3 +51,26 @@ def test_wall_shear_needs_les_and_mirror_walls(tmp_path, capsys):
         assert main(["run", "dam-break", "--wall-shear", *extra, "--out", out]) == 2
         err = capsys.readouterr().err.strip()
         assert "--wall-shear" in err and "\n" not in err
+
+
+def test_wall_shear_is_on_where_les_has_no_slip_faces():
+    """On by default in `les` with mirror walls; off in the models without the eddy
+    viscosity and with wall particles alone (no face ghosts to carry it)."""
+    assert dam_break(nx=4).config.physics.wall_shear
+    assert not dam_break(nx=4, model="sph").config.physics.wall_shear
+    assert not dam_break(nx=4, model="xsph").config.physics.wall_shear
+    assert not dam_break(nx=4, mirror_walls=False).config.physics.wall_shear
+    off = dam_break(nx=4, physics_overrides={"wall_shear": False})
+    assert not off.config.physics.wall_shear
+    with pytest.raises(ValueError, match="wall_shear needs mirror walls"):
+        dam_break(nx=4, mirror_walls=False, physics_overrides={"wall_shear": True})
+
+    def args(**kw):
+        base = dict(dim=2, model="les", precision="float32", wall_shear=None)
+        return argparse.Namespace(**{**base, **kw})
+
+    assert model_args(args()) is None  # the scene's default
+    assert model_args(args(wall_shear=False)) == {"wall_shear": False}  # --no-wall-shear
+    assert model_args(args(model="sph", wall_shear=False)) == {"wall_shear": False}
+    with pytest.raises(UsageError, match="--wall-shear"):
+        model_args(args(model="xsph", wall_shear=True))

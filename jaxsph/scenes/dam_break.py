@@ -111,6 +111,14 @@ def _tank_scene(
     wall_h = 4.0 * L
     width, planes, z_span = _slab(dim, dx, layers)
     faces = ((0, 0.0, 1), (0, length, -1), (1, 0.0, 1)) if mirror_walls else ()
+    overrides = dict(physics_overrides or {})
+    if not mirror_walls:
+        # Physics.wall_shear acts through the faces' mirror ghosts, which wall
+        # particles alone do not have.
+        if overrides.get("wall_shear"):
+            raise ValueError("wall_shear needs mirror walls (mirror_walls=True)")
+        overrides["wall_shear"] = False
+    physics = preset(model, **overrides)
     planes = faces + planes
     counts = tuple(fluid_counts) + ((layers,) if dim == 3 else ())
     fluid = lattice(counts, dx)
@@ -154,7 +162,7 @@ def _tank_scene(
         rho0=rho0,
         c0=c0,
         dt=dt,
-        physics=preset(model, **(physics_overrides or {})),
+        physics=physics,
         box_lo=lo,
         box_hi=hi,
         v_scale=v_scale,
