@@ -127,12 +127,14 @@ def test_tables_rebuilt_on_demand_equal_a_rebuild_before_every_step(monkeypatch)
 
     def run(margin):
         monkeypatch.setattr(integrate, "REBUILD_MARGIN", margin)
-        return simulate(scene, t_end=0.24, save_every=0.004)
+        # Chunks of 40 steps: with 20, the no-slip eddy viscosity (session 13) slowed
+        # the jet enough that no chunk of the never-rebuilding run outran the skin.
+        return simulate(scene, t_end=0.24, save_every=0.008)
 
     res, ref, broken = run(2.0), run(math.inf), run(-1e9)
     assert res.n_steps == ref.n_steps == broken.n_steps == 1200
-    # One build a step, plus the first table of each of the 60 chunks (0.004 s each).
-    assert ref.n_builds == ref.n_steps + 60 and res.n_builds < ref.n_steps / 4
+    # One build a step, plus the first table of each of the 30 chunks (0.008 s each).
+    assert ref.n_builds == ref.n_steps + 30 and res.n_builds < ref.n_steps / 4
     assert res.reruns == ref.reruns == 0 and not res.log
     assert broken.reruns > 0 and all("outran the skin" in m for m in broken.log)
     for other in (res, broken):
