@@ -32,9 +32,9 @@ FULL = {
 QUICK = {"2d_nx": (10, 20), "3d": False, "models": ("sph", "xsph", "les"),
          "precisions": ("float32",)}  # fmt: skip
 GRAD_MAX_NX = {"quick": 10, "full": 20}
-#: The gradients each matrix times: the quick one only the fit's default (reverse mode),
-#: which is 2-3 minutes of a quick row's gradient timing on a slow day less (forward
-#: mode took 40 of the 175 s of a 2D nx = 10 `les` row's gradient timing, session 12).
+#: The gradients each matrix times: the quick one only the fit's default (reverse mode).
+#: Forward mode took 40 of the 175 s of a quick 2D nx = 10 `les` row's gradient timing
+#: (session 12, a slow day): about 2 minutes over the quick matrix's three such rows.
 GRAD_MODES = {"quick": ("reverse",), "full": ("reverse", "forward")}
 #: The parameters each model's gradient is taken with respect to (terms that are off
 #: are not compiled, so their parameters have no gradient).
@@ -167,9 +167,9 @@ def run_row(spec: dict) -> dict:
     row["gather_limit_per_s"] = limit
     row["fraction_of_gather_limit"] = row["slots_per_s"] / limit
     row["grad_over_forward"] = row["forward_mode_over_forward"] = None
-    if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX[spec.get("matrix", "full")]:
-        modes = GRAD_MODES[spec.get("matrix", "full")]
-        ratios = grad_ratio(sc, GRAD_PARAMS[spec["model"]], spec["t_end"], modes)
+    which = spec.get("matrix", "full")
+    if spec["dim"] == 2 and spec["nx"] <= GRAD_MAX_NX[which]:
+        ratios = grad_ratio(sc, GRAD_PARAMS[spec["model"]], spec["t_end"], GRAD_MODES[which])
         row["grad_over_forward"] = ratios["reverse"]
         row["forward_mode_over_forward"] = ratios.get("forward")
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -177,7 +177,7 @@ def run_row(spec: dict) -> dict:
     return row
 
 
-def grad_ratio(scene, names, t_end: float, modes=("reverse", "forward")) -> dict:
+def grad_ratio(scene, names, t_end: float, modes) -> dict:
     """Times of one calibration-loss gradient (with respect to ``names``) in each of
     ``modes`` (calibrate.loss.value_and_grad), each over one forward loss, by mode;
     each compiled ahead of time (lowered and compiled, not run), then run once and
