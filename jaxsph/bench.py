@@ -202,13 +202,12 @@ def grad_ratio(scene, names, t_end: float, modes) -> dict:
     return {m: t / times[0] for m, t in zip(modes, times[1:], strict=True)}
 
 
-def matrix(quick: bool, nx=None, precisions=None) -> list[dict]:
-    """The rows to run; nx and precisions (tuples) narrow the chosen matrix."""
+def matrix(quick: bool, nx=None, precisions=None, models=None) -> list[dict]:
+    """The rows to run; nx, precisions and models (tuples) narrow the chosen matrix."""
     m = dict(QUICK if quick else FULL)
-    if nx is not None:
-        m["2d_nx"] = tuple(n for n in m["2d_nx"] if n in nx)
-    if precisions is not None:
-        m["precisions"] = tuple(p for p in m["precisions"] if p in precisions)
+    for key, keep in (("2d_nx", nx), ("precisions", precisions), ("models", models)):
+        if keep is not None:
+            m[key] = tuple(v for v in m[key] if v in keep)
     specs = []
     name = "quick" if quick else "full"
 
@@ -310,13 +309,15 @@ def main(a) -> int:
         return 0
     nx = _subset("nx", a.nx, (QUICK if a.quick else FULL)["2d_nx"])
     precisions = _subset("precisions", a.precisions, FULL["precisions"])
-    specs = matrix(a.quick, nx and tuple(int(v) for v in nx), precisions)
+    models = _subset("models", a.models, FULL["models"])
+    specs = matrix(a.quick, nx and tuple(int(v) for v in nx), precisions, models)
     mach = machine()
     command = " ".join(
         ["jaxsph bench"]
         + (["--quick"] if a.quick else [])
         + ([f"--nx {a.nx}"] if a.nx else [])
         + ([f"--precisions {a.precisions}"] if a.precisions else [])
+        + ([f"--models {a.models}"] if a.models else [])
         + ([f"--deadline {a.deadline:g}"] if a.deadline is not None else [])
     )
     rows: list[dict] = []

@@ -125,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="the small matrix (minutes)")
     b.add_argument("--nx", default=None, help="only these 2D resolutions, e.g. 10,20")
     b.add_argument("--precisions", default=None, help="only these precisions, e.g. float32,float64")
+    b.add_argument("--models", default=None, help="only these models, e.g. les")
     b.add_argument("--json", default=None, help="write the rows as JSON here")
     b.add_argument("--markdown", default=None, help="write a Markdown table here")
     b.add_argument("--plot", default=None, help="write the error-against-time plot here")

@@ -53,6 +53,7 @@ def test_rows_not_started_by_the_deadline_are_listed(tmp_path, capsys):
         (["--nx", "15"], "--nx takes a comma list from 10,20,40,80, not '15'"),
         (["--quick", "--nx", "40"], "--nx takes a comma list from 10,20, not '40'"),
         (["--precisions", "float16"], "not 'float16'"),
+        (["--models", "les,k-eps"], "--models takes a comma list from sph,xsph,les, not 'k-eps'"),
         (["--deadline", "-1"], "deadline must be >= 0"),
     ],
 )
