@@ -115,20 +115,32 @@ def extend(config: Config, state: State, walls, ghosts):
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
 
 
-def no_slip_velocity(config: Config, state: State, walls, ghosts):
-    """Velocities (P, d) of all points as a wall at rest sees them (Physics.wall_shear):
-    an image through a no-slip face (Config.no_slip) reverses every component, through
-    a slip plane only the normal one; wall particles are at rest."""
-    vel = [state.velocity, jnp.zeros_like(walls)]
-    for image, (a, b) in zip(config.images, _slices(config), strict=True):
-        sign = np.ones(config.dim)
-        for plane in image:
-            if tuple(plane) in config.no_slip:
-                sign = -sign
+def no_slip_flips(config: Config) -> tuple[tuple[tuple[int, int], ...], ...]:
+    """Per velocity component, the point-index ranges [start, stop) whose velocity as a
+    wall at rest sees it (Physics.wall_shear) is minus the mirrored one (extend).
+
+    Through a no-slip face (Config.no_slip) an image reverses every component of its
+    parent's velocity, through a slip plane only the normal one; the mirror reverses
+    the normal component of every plane. So with A the image's no-slip planes,
+    component i flips against the mirror when |A| - [a plane of A is normal to i] is
+    odd. Adjacent image blocks are merged, so a table slot needs a few comparisons of
+    its index instead of a second gather of the partners' velocities.
+    """
+    base = config.n_fluid + config.n_wall
+    flips = []
+    for i in range(config.dim):
+        ranges: list[tuple[int, int]] = []
+        for image, (a, b) in zip(config.images, _slices(config), strict=True):
+            no_slip = [plane for plane in image if tuple(plane) in config.no_slip]
+            normal = sum(plane[0] == i for plane in no_slip)
+            if (len(no_slip) - normal) % 2 == 0 or a == b:
+                continue
+            if ranges and ranges[-1][1] == base + a:
+                ranges[-1] = (ranges[-1][0], int(base + b))
             else:
-                sign[plane[0]] = -sign[plane[0]]
-        vel.append(state.velocity[ghosts[a:b]] * jnp.asarray(sign, state.velocity.dtype))
-    return jnp.concatenate(vel)
+                ranges.append((int(base + a), int(base + b)))
+        flips.append(tuple(ranges))
+    return tuple(flips)
 
 
 def table_points(config: Config, state: State, walls):

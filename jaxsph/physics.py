@@ -180,6 +180,7 @@ class Partners(NamedTuple):
     x_a: jax.Array  # (N, d) positions
     v_a: jax.Array  # (N, d) velocities
     rho_a: jax.Array  # (N,) densities
+    v_b: Vec  # the partners' velocities (the mirrored ones for ghosts)
     v_ab: Vec  # v_a - v_b
     rho_b: jax.Array
     pr_b: jax.Array  # p_b / rho_b^2
@@ -200,19 +201,23 @@ def partners(config: Config, state: State, walls, table: Table, rows: State | No
     x_a, v_a, rho_a = rows if rows is not None else state
     pairs = pair_geometry(config, x_a, x_b, table.mask)
     v_ab = _minus(v_a, v_b)
-    return Partners(x_a, v_a, rho_a, v_ab, gathered[2 * d], gathered[2 * d + 1],
+    return Partners(x_a, v_a, rho_a, v_b, v_ab, gathered[2 * d], gathered[2 * d + 1],
                     _dot(v_ab, pairs.r_ab), pairs)  # fmt: skip
 
 
-def _eddy_viscosity(config: Config, params: Params, state: State, walls, table: Table,
-                    p: Partners):  # fmt: skip
+def _eddy_viscosity(config: Config, params: Params, table: Table, p: Partners):
     """nu_t (N,) of the table's rows from eq. 27's velocity gradient: over the fluid and
     ghost partners, whose velocities are the no-slip ones at the tank faces where
-    Physics.wall_shear asks for it (boundary.no_slip_velocity)."""
+    Physics.wall_shear asks for it (boundary.no_slip_flips)."""
     v_grad = p.v_ab
     if config.physics.wall_shear and config.no_slip:
-        u = boundary.no_slip_velocity(config, state, walls, table.ghosts)
-        u_b = _gather([u[:, i] for i in range(config.dim)], table.index)
+        u_b = []
+        for v, ranges in zip(p.v_b, boundary.no_slip_flips(config), strict=True):
+            flip = None
+            for a, b in ranges:
+                inside = (table.index >= a) & (table.index < b)
+                flip = inside if flip is None else flip | inside
+            u_b.append(v if flip is None else jnp.where(flip, -v, v))
         v_grad = _minus(p.v_a, tuple(u_b))
     return eddy_viscosity(config, params, velocity_gradient(config, v_grad, p.rho_b, p.pairs))
 
@@ -239,7 +244,7 @@ def rates(
     ph = config.physics
     m = config.mass
     p = partners(config, state, walls, table, rows)
-    x_a, v_a, rho_a, v_ab, rho_b, pr_b, vr, pairs = p
+    x_a, v_a, rho_a, _, v_ab, rho_b, pr_b, vr, pairs = p
 
     # Every pair term is a coefficient times grad W, v_ab or r_ab, summed over partners.
     # Continuity (eq. 18 without the density-correlation term), with raw velocities;
@@ -252,7 +257,7 @@ def rates(
     if ph.viscosity != "none" or ph.artificial:
         nu_ab = params.nu
         if ph.les and ph.viscosity != "none":
-            nu_t = _eddy_viscosity(config, params, state, walls, table, p)
+            nu_t = _eddy_viscosity(config, params, table, p)
             nu_t_all = (
                 nu_t if axis_name is None else jax.lax.all_gather(nu_t, axis_name, tiled=True)
             )
@@ -286,7 +291,7 @@ def eddy_viscosity_field(config: Config, params: Params, state: State, walls, ta
     """nu_t (N,) of every fluid particle as ``rates`` computes it, for plots and tests;
     m^2/s."""
     p = partners(config, state, walls, table)
-    return _eddy_viscosity(config, params, state, walls, table, p)
+    return _eddy_viscosity(config, params, table, p)
 
 
 def pair_speed(config: Config, state: State, walls, table: Table, rows: State | None = None):

@@ -13,7 +13,13 @@ import pytest
 
 from jaxsph import integrate
 from jaxsph.cli import UsageError, main, model_args
-from jaxsph.physics import eddy_viscosity_field
+from jaxsph.physics import (
+    _minus,
+    eddy_viscosity,
+    eddy_viscosity_field,
+    partners,
+    velocity_gradient,
+)
 from jaxsph.scenes import dam_break
 
 G = 10.0  # 1/s
@@ -43,6 +49,42 @@ def test_no_slip_gradient_sees_the_bed_shear():
     bed_slip, interior_slip = bed_and_interior_nu_t(False)
     np.testing.assert_allclose(interior_slip, interior, rtol=1e-12)  # only the faces differ
     assert np.all(bed_slip < 0.6)
+
+
+@pytest.mark.parametrize("dim,nx", [(2, 10), (3, 6)])
+def test_no_slip_flips_match_the_image_by_image_rule(dim, nx):
+    """The solver flips the mirrored partners' velocity components by index range
+    (boundary.no_slip_flips) instead of gathering a second velocity: against the rule
+    applied image by image, in 2D (corners) and in the 3D slab (slip side planes)."""
+    jax.config.update("jax_enable_x64", True)
+    sc = dam_break(dim=dim, nx=nx, precision="float64")
+    c = sc.config
+    rng = np.random.default_rng(7)
+    state = sc.state._replace(velocity=jnp.asarray(rng.normal(0.0, 0.5, (c.n_fluid, dim))))
+    table = integrate._table(c, state, sc.walls)
+    v = np.asarray(state.velocity)
+    ghosts = np.asarray(table.ghosts)
+    u = [v, np.zeros((c.n_wall, dim))]
+    start = 0
+    for image, cap in zip(c.images, c.ghost_caps, strict=True):
+        sign = np.ones(dim)
+        for plane in image:
+            if tuple(plane) in c.no_slip:
+                sign = -sign
+            else:
+                sign[plane[0]] = -sign[plane[0]]
+        u.append(v[ghosts[start : start + cap]] * sign)
+        start += cap
+    u = np.concatenate(u)
+    p = partners(c, state, sc.walls, table)
+    u_b = tuple(jnp.asarray(u[:, i])[table.index] for i in range(dim))
+    grad_v = velocity_gradient(c, _minus(p.v_a, u_b), p.rho_b, p.pairs)
+    expected = np.asarray(eddy_viscosity(c, sc.params, grad_v))
+    nu_t = np.asarray(eddy_viscosity_field(c, sc.params, state, sc.walls, table))
+    np.testing.assert_allclose(nu_t, expected, rtol=1e-12, atol=0.0)
+    off = dam_break(dim=dim, nx=nx, precision="float64", physics_overrides={"wall_shear": False})
+    slip = np.asarray(eddy_viscosity_field(off.config, sc.params, state, sc.walls, table))
+    assert np.mean(np.abs(slip - nu_t) > 1e-3 * np.max(nu_t)) > 0.05  # the faces' rows differ
 
 
 def test_wall_shear_needs_les_and_mirror_walls(tmp_path, capsys):
