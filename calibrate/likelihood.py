@@ -8,12 +8,18 @@ at t_i - t0 (t0: the gate delay, shared by the experiment's series), giving the
 ensemble mean mu_si and unbiased variance var_si. The negative log-likelihood is
 
     NLL = sum_s sum_i [ (mu_si - y_si)^2 / v_si + log(2 pi v_si) ] / 2,
-    v_si = var_si + sd_si^2,
+    v_si = var_si (1 + 1/M) + sd_si^2,
 
 sd_si the series' stated measurement error (jaxsph.experiments): the experiment is one
-realisation of the flow, so its distance from the model's mean has the members' scatter
-plus the measurement error. With one member var = 0 and the NLL is a weighted least
-squares. t0 can be profiled: for every C_S the best t0 is found on the stored
+more realisation of the flow, so its distance from the members' mean has the members'
+scatter, plus that of a mean taken over M of them (the 1/M), plus the measurement
+error. With one member var = 0 and the NLL is a weighted least squares.
+
+The 1 / var_si of M members is itself noisy, and on average too large by
+(M - 1) / (M - 3) (1.40 at M = 8, 1.15 at M = 16) where var_si dominates sd_si^2; that
+sharpens the NLL, so the uncertainties of a fit are more trustworthy at M >= 16.
+
+t0 can be profiled: for every C_S the best t0 is found on the stored
 histories (loss.minimise_t0, no extra simulation); by the envelope theorem the
 derivative of the profiled NLL in C_S is the partial one at that t0, which forward
 (one JVP through the vmapped ensemble) and reverse mode both give.
@@ -77,7 +83,7 @@ def nll_from_histories(problem: Problem, t, hist, t0):
         ts = jnp.asarray(s.t, h.dtype) - t0
         y = jax.vmap(jnp.interp, (None, None, 0))(ts, t, h) / s.scale  # (M, P)
         mu, var = mean_var(y, 0)
-        v = var + jnp.asarray(s.sd, h.dtype) ** 2
+        v = var * (1.0 + 1.0 / y.shape[0]) + jnp.asarray(s.sd, h.dtype) ** 2
         r = mu - jnp.asarray(s.y, h.dtype)
         total = total + 0.5 * jnp.sum(r**2 / v + jnp.log(2.0 * math.pi * v))
     return total

@@ -34,14 +34,15 @@ def _problem(scene, t, z, sd, **kw):
     return Problem(scene=scene, data=d, likelihood=True, **kw)
 
 
-def test_nll_is_the_gaussian_of_mean_and_member_variance_plus_error(scene):
+def test_nll_is_the_gaussian_of_a_new_realisation_about_the_members_mean(scene):
     pb = _problem(scene, [0.1, 0.2], [1.5, 2.0], [0.1, 0.2])
     t = jnp.asarray([0.0, 0.1, 0.2, 0.3])
     # Two members; at t = 0.1 they read Z = 1.4 and 1.8, at t = 0.2 Z = 2.0 and 2.2.
     h = jnp.asarray([[1.0, 1.4, 2.0, 2.5], [1.0, 1.8, 2.2, 2.5]]) * L
     got = float(nll_from_histories(pb, t, (h,), 0.0))
     mu, var = np.array([1.6, 2.1]), np.array([0.08, 0.02])  # unbiased, ddof = 1
-    v = var + np.array([0.1, 0.2]) ** 2
+    # A new realisation's distance from a mean of 2 members: var (1 + 1/2).
+    v = 1.5 * var + np.array([0.1, 0.2]) ** 2
     want = 0.5 * np.sum((mu - [1.5, 2.0]) ** 2 / v + np.log(2 * np.pi * v))
     assert got == pytest.approx(want, rel=1e-12)
 
@@ -176,7 +177,8 @@ def test_fit_with_an_ensemble_reports_sigma_and_horizon(tmp_path):
     from calibrate.cli import main
 
     out = tmp_path / "fit.json"
-    rc = main(["fit", "--nx", "6", "--dt", "2e-4", "--data", "martin-moyce-1952-n2",
+    rc = main(["fit", "--method", "gradient", "--nx", "6", "--dt", "2e-4",
+               "--data", "martin-moyce-1952-n2",
                "--observables", "front,height", "--members", "2", "--iterations", "1",
                "--ad-mode", "forward", "--json", str(out)])  # fmt: skip
     assert rc == 0
@@ -185,3 +187,52 @@ def test_fit_with_an_ensemble_reports_sigma_and_horizon(tmp_path):
     assert res["cs_std"] is not None and res["cs_std"] > 0
     assert res["t0_std"] is not None and -1 <= res["corr_cs_t0"] <= 1
     assert res["horizon_s"] is None or 0 < res["horizon_s"] < 0.2
+
+
+def _profile(c, f, t0, k0):
+    from calibrate.uncertainty import ProfileScan
+
+    return ProfileScan(np.asarray(c, float), np.asarray(f, float), np.asarray(t0, float),
+                       np.full(len(c), float(k0)))  # fmt: skip
+
+
+def test_scan_estimate_of_a_noisy_quadratic_profile_and_its_monte_carlo_error():
+    """NLL = (c - 0.15)^2 / (2 0.02^2) + noise of sd 1, t0*(c) = 5 ms - 0.05 (c - 0.15)
+    with d2 NLL / dt0^2 = 1e7: the Gaussian's moments, t0_std^2 = 1/k0 + 0.05^2 0.02^2,
+    corr = -0.05 * 0.02 / t0_std; and the reported Monte-Carlo error is the estimates'
+    actual scatter over 40 draws of the noise (within 35 %)."""
+    from calibrate.uncertainty import scan_estimate
+
+    c = np.linspace(0.09, 0.21, 13)
+    t0 = 0.005 - 0.05 * (c - 0.15)
+    rng = np.random.default_rng(3)
+    est = []
+    for _ in range(40):
+        f = (c - 0.15) ** 2 / (2 * 0.02**2) + rng.standard_normal(len(c))
+        est.append(scan_estimate(_profile(c, f, t0, 1e7)))
+    cs = np.array([e.cs for e in est])
+    mc = np.median([e.cs_mc for e in est])
+    assert abs(cs.mean() - 0.15) < 3 * cs.std() / np.sqrt(len(cs))
+    assert cs.std() == pytest.approx(mc, rel=0.35)
+    noiseless = scan_estimate(_profile(c, (c - 0.15) ** 2 / (2 * 0.02**2), t0, 1e7))
+    assert noiseless.cs == pytest.approx(0.15, abs=1e-4) and noiseless.cs_mc < 1e-9
+    assert noiseless.cs_std == pytest.approx(0.02, rel=0.02)  # cut at +-3 sigma: 0.0197
+    assert noiseless.cs_laplace == pytest.approx(0.02, rel=1e-3)
+    want_t = np.sqrt(1e-7 + (0.05 * 0.02) ** 2)
+    assert noiseless.t0 == pytest.approx(0.005, abs=1e-6)
+    assert noiseless.t0_std == pytest.approx(want_t, rel=0.03)
+    assert noiseless.corr == pytest.approx(-0.05 * 0.02 / want_t, rel=0.03)
+
+
+def test_scan_estimate_of_a_flat_bottomed_profile_is_its_likelihood_spread():
+    """NLL = ((c - 0.15) / 0.04)^4 from 15 points: a quartic fit reproduces it, the
+    sigma is the spread of exp(-NLL) (analytic: 0.04 sqrt(Gamma(3/4) / Gamma(1/4)) =
+    0.0234), and the Laplace sigma (curvature 0 at the minimum) is not that."""
+    from calibrate.uncertainty import scan_estimate
+
+    c = np.linspace(0.05, 0.25, 15)
+    e = scan_estimate(_profile(c, ((c - 0.15) / 0.04) ** 4, np.zeros(15), 1e7))
+    assert e.degree == 4 and e.cs == pytest.approx(0.15, abs=1e-4)
+    want = 0.04 * math.sqrt(math.gamma(0.75) / math.gamma(0.25))
+    assert e.cs_std == pytest.approx(want, rel=0.02)
+    assert not e.cs_laplace < 2 * want  # NaN or far wider: no curvature at the bottom
