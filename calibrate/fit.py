@@ -282,45 +282,52 @@ def profile(
     return Profile(*(np.asarray(a) for a in out))
 
 
-def scan_fit(problem: Problem, cs_values, *, evaluate=None, callback=None):
+def refine_grid(scan, count: int, *, cut: float = 2 * 20.0, bounds=(0.0, 0.4)):
+    """``count`` C_S values across the bottom of a coarse scan: from half a coarse step
+    below the lowest to half a step above the highest point within ``cut`` of its
+    minimum, inside ``bounds``."""
+    c, f = np.asarray(scan.cs, float), np.asarray(scan.nll, float)
+    order = np.argsort(c)
+    c, f = c[order], f[order]
+    low = c[f - f.min() <= cut]
+    half = 0.5 * (float(np.min(np.diff(c))) if len(c) > 1 else 0.05)
+    lo, hi = max(bounds[0], low.min() - half), min(bounds[1], low.max() + half)
+    return np.linspace(lo, hi, count)
+
+
+def scan_fit(problem: Problem, cs_values, *, refine: int = 0, evaluate=None, callback=None):
     """Fit C_S by the profile likelihood instead of gradient steps: the ensemble NLL
     (problem.likelihood) minimised over t0 at each of ``cs_values`` (one ensemble run
-    each, uncertainty.profile_scan), then a parabola through the lowest grid point and
-    its neighbours, and one run at its vertex. Independent of any start, and blind to
-    the derivative's noise past the predictability horizon; it costs one forward
-    ensemble per value. Returns (FitResult with theta {cs, t0}, the ProfileScan)."""
-    from calibrate.uncertainty import history_evaluator, profile_scan
+    each, uncertainty.profile_scan), then ``refine`` more values across the bottom of
+    that scan (refine_grid), and uncertainty.scan_estimate of all the points: C_S and
+    t0 with their spreads. Independent of any start, and blind to the derivative's
+    noise past the predictability horizon; it costs one forward ensemble per value.
+    Returns (FitResult with theta {cs, t0}, the ProfileScan, the ScanEstimate)."""
+    from calibrate.uncertainty import history_evaluator, profile_scan, scan_estimate
 
     if not problem.likelihood:
         raise ValueError("the scan fit minimises the ensemble likelihood: set likelihood")
     pb = dataclasses.replace(problem, profile_t0=True)
     ev = history_evaluator(pb) if evaluate is None else evaluate
     t_start = time.perf_counter()
-    scan = profile_scan(pb, cs_values, evaluate=ev)
     history = []
-    for i, (c, f, s) in enumerate(zip(scan.cs, scan.nll, scan.t0, strict=True)):
-        rec = {"iteration": i, "loss": float(f), "cs": float(c), "t0": float(s),
-               "learning_rate": 0.0}  # fmt: skip
-        history.append(rec)
-        if callback:
-            callback(rec)
-    j = int(np.argmin(scan.nll))
-    best = history[j]
-    if 0 < j < len(scan.cs) - 1:
-        (c0, c1, c2), (f0, f1, f2) = scan.cs[j - 1 : j + 2], scan.nll[j - 1 : j + 2]
-        den = (c1 - c0) * (f1 - f2) - (c1 - c2) * (f1 - f0)
-        if den != 0:
-            num = (c1 - c0) ** 2 * (f1 - f2) - (c1 - c2) ** 2 * (f1 - f0)
-            vertex = float(np.clip(c1 - 0.5 * num / den, c0, c2))
-            v = profile_scan(pb, [vertex], evaluate=ev)
-            rec = {"iteration": len(history), "loss": float(v.nll[0]), "cs": vertex,
-                   "t0": float(v.t0[0]), "learning_rate": 0.0}  # fmt: skip
+
+    def scan_of(values):
+        out = profile_scan(pb, values, evaluate=ev)
+        for c, f, s in zip(out.cs, out.nll, out.t0, strict=True):
+            rec = {"iteration": len(history), "loss": float(f), "cs": float(c), "t0": float(s),
+                   "learning_rate": 0.0}  # fmt: skip
             history.append(rec)
             if callback:
                 callback(rec)
-            if rec["loss"] < best["loss"]:
-                best = rec
-    res = FitResult(theta={"cs": best["cs"], "t0": best["t0"]}, loss_initial=history[0]["loss"],
+        return out
+
+    scan = scan_of(cs_values)
+    if refine:
+        scan = scan.merged(scan_of(refine_grid(scan, refine)))
+    est = scan_estimate(scan)
+    best = min(history, key=lambda r: r["loss"])
+    res = FitResult(theta={"cs": est.cs, "t0": est.t0}, loss_initial=history[0]["loss"],
                     loss_final=best["loss"], history=history,
                     seconds=time.perf_counter() - t_start)  # fmt: skip
-    return res, scan
+    return res, scan, est

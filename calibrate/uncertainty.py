@@ -13,6 +13,15 @@ whose 2x2 Hessian gives the covariance, cov = H^-1 (the Laplace approximation):
 
 ``profile_scan`` checks it: the NLL minimised over t0 on a C_S grid, whose points
 NLL - min = 1/2 bound the 1-sigma interval. Where the NLL is quadratic the two agree.
+
+Past the predictability horizon each run of the ensemble is a new draw, so the scanned
+NLL scatters about its trend by a few units (measured: about 2 at 2D nx = 10, 8
+members), as much as the rise that defines one sigma. ``scan_estimate`` therefore
+smooths the scan first: a polynomial least-squares fit to the points within
+SMOOTH_CUT of the lowest, its minimum the estimate, and the moments of exp(-NLL) over
+the fitted range (a flat prior on C_S) the uncertainty, with the Laplace value (its
+curvature at the minimum) beside it as the check and the Monte-Carlo error of the
+estimate from the scan's scatter about the fit.
 ``horizon`` is the predictability horizon of the members' forward-mode derivatives.
 """
 
@@ -117,25 +126,42 @@ def uncertainty(
 
 
 class ProfileScan(NamedTuple):
-    """The profile likelihood: C_S values, min over t0 of the NLL, the t0 used (s)."""
+    """The profile likelihood: C_S values, min over t0 of the NLL, the t0 used (s), and
+    d2 NLL / dt0^2 there (1/s^2, exact on the stored histories; NaN where not taken)."""
 
     cs: np.ndarray
     nll: np.ndarray
     t0: np.ndarray
+    t0_curvature: np.ndarray | None = None
+
+    def merged(self, other: ProfileScan) -> ProfileScan:
+        """Both scans' points, sorted by C_S (a value in both keeps this scan's)."""
+        cs = np.concatenate([self.cs, other.cs])
+        _, first = np.unique(cs, return_index=True)
+        parts = [np.concatenate([np.asarray(a, float), np.asarray(b, float)])[first]
+                 for a, b in zip(self._curv(), other._curv(), strict=True)]  # fmt: skip
+        return ProfileScan(*parts)
+
+    def _curv(self):
+        k = np.full(len(self.cs), np.nan) if self.t0_curvature is None else self.t0_curvature
+        return self.cs, self.nll, self.t0, k
 
 
 def profile_scan(problem: Problem, cs_values, *, evaluate=None) -> ProfileScan:
     """NLL minimised over t0 (likelihood.best_t0, on the stored histories) at each C_S;
     one ensemble run per value, compiled once."""
     ev = history_evaluator(problem) if evaluate is None else evaluate
-    nll, t0s = [], []
+    nll, t0s, curv = [], [], []
     for c in cs_values:
         t, hist = ev(c)
         t, hist = jnp.asarray(t), tuple(jnp.asarray(h) for h in hist)
         s = best_t0(problem, t, hist) if problem.profile_t0 else jnp.zeros((), t.dtype)
-        nll.append(float(nll_from_histories(problem, t, hist, s)))
+        f, _, k = _t0_derivatives(problem, t, hist, float(s))
+        nll.append(f)
         t0s.append(float(s))
-    return ProfileScan(np.asarray(cs_values, float), np.asarray(nll), np.asarray(t0s))
+        curv.append(k)
+    return ProfileScan(np.asarray(cs_values, float), np.asarray(nll), np.asarray(t0s),
+                       np.asarray(curv))  # fmt: skip
 
 
 def profile_interval(scan: ProfileScan, level: float = 0.5) -> tuple[float, float]:
@@ -193,3 +219,112 @@ def horizon(t, derivatives) -> float | None:
     while k > 0 and bad[k - 1]:
         k -= 1
     return float(np.asarray(t)[k])
+
+
+#: Scan points within this NLL of the lowest enter scan_estimate's smoothing fit
+#: (exp(-20) ~ 2e-9: the profile likelihood beyond it carries no weight).
+SMOOTH_CUT = 20.0
+#: Parametric-bootstrap draws for the Monte-Carlo error of the scan's estimate.
+BOOTSTRAP = 400
+
+
+class ScanEstimate(NamedTuple):
+    """C_S and t0 from a smoothed profile-likelihood scan (scan_estimate).
+
+    cs and cs_std: the mean and standard deviation of the smoothed profile likelihood
+    exp(-NLL) in C_S over the fitted range (a flat prior); cs_laplace: 1 / sqrt of the
+    smoothed NLL's curvature at its minimum (equal to cs_std where the NLL is
+    quadratic); cs_mc: the Monte-Carlo error of cs from the scan's scatter about the
+    fit (a new seed of the members moves cs by about this). t0 (s): the profiled t0 at
+    cs (a quadratic fit of the scan's t0); t0_std: sqrt(E[1 / (d2 NLL / dt0^2)] +
+    Var(t0(C_S))) under the same weights; corr: their correlation. degree: of the
+    polynomial; residual_sd: the scan's scatter about it (NLL units); used: the fitted
+    points (mask over the scan); at_edge: the smoothed minimum is on the edge of the
+    fitted points, so it may lie beyond the scan."""
+
+    cs: float
+    cs_std: float
+    cs_laplace: float
+    cs_mc: float
+    t0: float
+    t0_std: float
+    corr: float
+    degree: int
+    residual_sd: float
+    used: np.ndarray
+    at_edge: bool
+
+
+def _smooth(c, f, degree):
+    """(poly, centre, scale): least-squares polynomial of f in the scaled C_S."""
+    mid, half = 0.5 * (c.max() + c.min()), max(0.5 * (c.max() - c.min()), 1e-12)
+    return np.polynomial.Polynomial.fit(c, f, degree, domain=[mid - half, mid + half])
+
+
+def _moments(g, fg):
+    """Weights of exp(-(fg - min)) on the uniform grid g, normalised; mean and sd."""
+    w = np.exp(-(fg - fg.min()))
+    w /= w.sum()
+    mu = float(np.sum(w * g))
+    return w, mu, float(np.sqrt(np.sum(w * (g - mu) ** 2)))
+
+
+def smoothed_profile(scan: ProfileScan, estimate: ScanEstimate):
+    """(C_S grid, smoothed NLL) over the points an estimate used, for plotting."""
+    c, f = np.asarray(scan.cs, float)[estimate.used], np.asarray(scan.nll, float)[estimate.used]
+    g = np.linspace(c.min(), c.max(), 201)
+    return g, _smooth(c, f, estimate.degree)(g)
+
+
+def scan_estimate(scan: ProfileScan, *, cut: float = SMOOTH_CUT, seed: int = 0) -> ScanEstimate:
+    """C_S +- sigma and t0 +- sigma from a profile scan (module docstring).
+
+    The points with NLL - min <= cut (at least the five nearest the lowest) get a
+    least-squares polynomial, of degree 4 from 9 points and 2 below: the profile's
+    bottom can be flatter than a parabola, and a quartic needs the points to tell.
+    cs is the mean of exp(-NLL) under it, which stays put where the bottom is flat and
+    the minimum would wander with the noise. t0 and its spread come from a quadratic
+    fit of the scan's profiled t0 and the exact t0 curvature at each point, weighted
+    like C_S."""
+    c, f = np.asarray(scan.cs, float), np.asarray(scan.nll, float)
+    order = np.argsort(c)
+    c, f, t0 = c[order], f[order], np.asarray(scan.t0, float)[order]
+    kt = scan.t0_curvature
+    kt = np.full(len(c), np.nan) if kt is None else np.asarray(kt, float)[order]
+    used = f - f.min() <= cut
+    if used.sum() < 5:
+        j = int(np.argmin(f))
+        near = np.argsort(np.abs(np.arange(len(c)) - j), kind="stable")[: min(5, len(c))]
+        used = np.zeros(len(c), bool)
+        used[near] = True
+    cu, fu = c[used], f[used]
+    degree = 4 if len(cu) >= 9 else 2
+    if len(cu) < degree + 1:
+        raise ValueError(f"scan_estimate needs at least 3 scan points, got {len(cu)}")
+    poly = _smooth(cu, fu, degree)
+    resid = fu - poly(cu)
+    dof = len(cu) - degree - 1
+    rsd = float(np.sqrt(np.sum(resid**2) / dof)) if dof > 0 else 0.0
+    g = np.linspace(cu.min(), cu.max(), 2001)
+    fg = poly(g)
+    k = int(np.argmin(fg))
+    curv = float(poly.deriv(2)(g[k]))
+    lap = 1.0 / math.sqrt(curv) if curv > 0 else float("nan")
+    w, cs, sd = _moments(g, fg)
+    rng = np.random.default_rng(seed)
+    draws = [_moments(g, _smooth(cu, fu + rsd * rng.standard_normal(len(cu)), degree)(g))[1]
+             for _ in range(BOOTSTRAP if rsd > 0 else 0)]  # fmt: skip
+    mc = float(np.std(draws, ddof=1)) if len(draws) > 1 else 0.0
+    tfit = _smooth(cu, t0[used], min(2, len(cu) - 1))
+    tg = np.clip(tfit(g), t0[used].min(), t0[used].max())
+    kg = np.interp(g, cu, kt[used])
+    t_mu = float(np.sum(w * tg))
+    cond = np.where(kg > 0, 1.0 / np.where(kg > 0, kg, 1.0), np.nan)
+    t_var = float(np.sum(w * (cond + (tg - t_mu) ** 2)))
+    t_sd = math.sqrt(t_var) if math.isfinite(t_var) else float("nan")
+    cov = float(np.sum(w * (g - cs) * (tg - t_mu)))
+    corr = cov / (sd * t_sd) if sd > 0 and t_sd > 0 else float("nan")
+    edge = k in (0, len(g) - 1)
+    t_cs = float(np.interp(cs, g, tg))
+    return ScanEstimate(cs, sd, lap, mc, t_cs, t_sd, corr, degree, rsd,
+                        used[np.argsort(order)], edge)  # fmt: skip
