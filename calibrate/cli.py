@@ -225,8 +225,9 @@ def build_parser():
         "--members",
         type=_count("members", minimum=1),
         metavar="M",
-        default=1,
-        help="ensemble members (jittered realisations) of the likelihood fit",
+        default=8,
+        help="ensemble members (jittered realisations) of the likelihood fit (1 with "
+        "--method gradient and the front alone: the mean-square fit of one run)",
     )
     f.add_argument(
         "--jitter",
@@ -243,12 +244,25 @@ def build_parser():
         help="comma list from front, height: the series the likelihood compares",
     )
     f.add_argument(
+        "--method",
+        default="scan",
+        choices=("scan", "gradient"),
+        help="scan: the ensemble likelihood on a C_S grid (t0 profiled), smoothed, with "
+        "C_S +- sigma from it; gradient: gradient steps from --init-cs",
+    )
+    f.add_argument(
         "--scan",
-        type=_count("scan", minimum=0),
+        type=_count("scan", minimum=3),
         metavar="N",
-        default=0,
-        help="fit C_S by a profile-likelihood scan of this many values over its bounds "
-        "(t0 profiled), not by gradient steps",
+        default=9,
+        help="--method scan: C_S values evenly over its bounds",
+    )
+    f.add_argument(
+        "--refine",
+        type=_count("refine", minimum=0),
+        metavar="K",
+        default=11,
+        help="--method scan: then this many more across the bottom of that scan",
     )
     f.add_argument(
         "--plot", default=None, metavar="FILE.png", help="write a figure of the fit here"
@@ -404,6 +418,16 @@ def cmd_fit(a) -> int:
             "--model sph has no XSPH term, so the loss does not depend on eps (its gradient "
             "is exactly zero): fit eps with --model xsph or les"
         )
+    if a.method == "scan" and (
+        not set(names) <= {"cs", "t0"}
+        or "cs" not in names
+        or not (a.members > 1 or a.observables.strip() != "front" or a.synthetic_t0 is not None)
+    ):
+        raise UsageError(
+            "--method scan fits --params cs or cs,t0 by the ensemble likelihood "
+            "(--members > 1, --observables height or --synthetic-t0); use "
+            "--method gradient for eps or for the mean-square fit of one run"
+        )
     if a.iterations < 0:
         raise UsageError(f"--iterations must be >= 0, not {a.iterations}")
     if a.decay > 1:
@@ -415,7 +439,7 @@ def cmd_fit(a) -> int:
         lo, hi = BOUNDS[k]
         if not lo <= init[k] <= hi:
             raise UsageError(f"--init-{k.replace('_', '-')} {init[k]} is outside [{lo}, {hi}]")
-    if "cs" in names and init["cs"] == 0:
+    if a.method == "gradient" and "cs" in names and init["cs"] == 0:
         raise UsageError(
             "--init-cs 0 is a stationary point (nu_t ~ C_S^2, and the smoothed loss is even "
             "in C_S): start above 0"
@@ -448,19 +472,15 @@ def cmd_fit(a) -> int:
         f"{pb.n_blocks * sc.config.rebuild_every} steps of {sc.config.dt:g} s{ens}",
         flush=True,
     )
-    scan = None
-    if a.scan:
-        if not pb.likelihood or a.scan < 3 or not set(names) <= {"cs", "t0"} or "cs" not in names:
-            raise UsageError(
-                "--scan needs at least 3 values, --params cs or cs,t0, and the "
-                "likelihood (--members > 1, --observables or --synthetic-t0)"
-            )
+    scan = est = None
+    if a.method == "scan":
         import numpy as np
 
         from calibrate.fit import scan_fit
 
         grid = np.linspace(*BOUNDS["cs"], a.scan)
-        res, scan = scan_fit(dataclasses.replace(pb, scene=sc0), grid, callback=show)
+        res, scan, est = scan_fit(dataclasses.replace(pb, scene=sc0), grid, refine=a.refine,
+                                  callback=show)  # fmt: skip
     else:
         res = fit(
             dataclasses.replace(pb, scene=sc0),
@@ -492,7 +512,7 @@ def cmd_fit(a) -> int:
     if pb.likelihood and "cs" in names:
         unc, band, scan, horizon_s = _uncertainty_report(
             dataclasses.replace(pb, scene=sc0.with_params(eps=theta_fit["eps"])),
-            theta_fit, fit_t0="t0" in names, plot=bool(a.plot), scan=scan,
+            theta_fit, fit_t0="t0" in names, plot=bool(a.plot), scan=scan, estimate=est,
         )  # fmt: skip
     ratios = step_limit_check(pb, sc0.params.replace(cs=theta_fit["cs"], eps=theta_fit["eps"]))
     pinned = at_bounds({k: theta_fit[k] for k in names})
@@ -513,6 +533,9 @@ def cmd_fit(a) -> int:
             "eps": theta_fit["eps"],
             "t0": theta_fit["t0"],
             "cs_std": num(unc.cs_std) if unc else None,
+            "cs_laplace": num(est.cs_laplace) if est else None,
+            "cs_mc": num(est.cs_mc) if est else None,
+            "method": a.method,
             "t0_std": num(unc.t0_std) if unc else None,
             "corr_cs_t0": num(unc.corr) if unc else None,
             "members": pb.members,
@@ -524,7 +547,12 @@ def cmd_fit(a) -> int:
             "nll_hessian": unc.hessian.tolist() if unc else None,
             "profile": None
             if scan is None
-            else {"cs": scan.cs.tolist(), "nll": scan.nll.tolist(), "t0": scan.t0.tolist()},
+            else {
+                "cs": scan.cs.tolist(),
+                "nll": scan.nll.tolist(),
+                "t0": scan.t0.tolist(),
+                "used": None if est is None else est.used.tolist(),
+            },  # fmt: skip
             "loss_initial": res.loss_initial,
             "loss_final": res.loss_final,
             "rms_initial": rms0,
@@ -547,7 +575,8 @@ def cmd_fit(a) -> int:
         },
     )
     if a.plot:
-        plot_fit(a.plot, pb, h0, h1, theta, theta_fit, res.history, band=band, scan=scan)
+        plot_fit(a.plot, pb, h0, h1, theta, theta_fit, res.history, band=band, scan=scan,
+                 estimate=est)  # fmt: skip
     return 0
 
 
@@ -579,8 +608,10 @@ def likelihood_problem(pb, a):
     return pb
 
 
-def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None):
-    """C_S +- sigma and t0 +- sigma at the fit (calibrate.uncertainty), printed; the
+def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estimate=None):
+    """C_S +- sigma and t0 +- sigma at the fit, printed: from the scan fit's estimate
+    (uncertainty.scan_estimate) where there is one, else the Laplace approximation at
+    the gradient fit's end (uncertainty.uncertainty, three ensemble runs). Then the
     horizon of the members' derivatives; with ``plot`` the ensemble band at the fit and
     a profile-likelihood scan over C_S (``scan`` where one was made: its interval is
     printed). Returns (Uncertainty, band, scan, horizon)."""
@@ -588,6 +619,7 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None):
 
     from calibrate.uncertainty import (
         CS_STEP,
+        Uncertainty,
         history_evaluator,
         horizon,
         member_derivatives,
@@ -598,19 +630,38 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None):
 
     ev = history_evaluator(pb)
     cs, t0 = theta["cs"], theta["t0"]
-    u = uncertainty(pb, cs, t0=t0, fit_t0=fit_t0, evaluate=ev)
+    if estimate is not None:
+        e = estimate
+        u = Uncertainty(e.cs, e.t0, e.cs_std, e.t0_std, e.corr, np.full((2, 2), np.nan),
+                        float("nan"))  # fmt: skip
+        print(f"C_S = {e.cs:.4f} +- {e.cs_std:.4f} (profile likelihood) +- {e.cs_mc:.4f} "
+              f"(Monte Carlo, {pb.members} members)   t0 = {1e3 * e.t0:.2f} +- "
+              f"{1e3 * e.t0_std:.2f} ms   corr {e.corr:+.2f}")  # fmt: skip
+        print(f"  from {int(e.used.sum())} of {len(e.used)} scan points (NLL scatter "
+              f"{e.residual_sd:.2f} about a degree-{e.degree} fit); Laplace sigma at its "
+              f"minimum {e.cs_laplace:.4f}")  # fmt: skip
+        if math.isfinite(e.cs_laplace) and not 0.67 < e.cs_laplace / e.cs_std < 1.5:
+            print("note: the profile is not quadratic near its minimum, so the Laplace "
+                  "sigma differs from the profile's spread; the spread is the one to "
+                  "use")  # fmt: skip
+        if e.at_edge:
+            print("note: the smoothed profile is lowest at the edge of the scanned points: "
+                  "the minimum may lie beyond them")  # fmt: skip
+    else:
+        u = uncertainty(pb, cs, t0=t0, fit_t0=fit_t0, evaluate=ev)
+        print(f"C_S = {u.cs:.4f} +- {u.cs_std:.4f}   t0 = {1e3 * u.t0:.2f} +- "
+              f"{1e3 * u.t0_std:.2f} ms   corr {u.corr:+.2f}   (Laplace, central "
+              f"difference {CS_STEP} in C_S)")  # fmt: skip
+        if not math.isfinite(u.cs_std):
+            print("note: the NLL's curvature at the fit is not positive definite: no "
+                  "minimum there, so no sigma")  # fmt: skip
     h = None
     if pb.members > 1:
         t, _, dx = member_derivatives(pb, cs)
         h = horizon(t, dx)
-    print(f"C_S = {u.cs:.4f} +- {u.cs_std:.4f}   t0 = {1e3 * u.t0:.2f} +- {1e3 * u.t0_std:.2f} ms"
-          f"   corr {u.corr:+.2f}   (Laplace, central difference {CS_STEP} in C_S)")  # fmt: skip
-    if not math.isfinite(u.cs_std):
-        print("note: the NLL's curvature at the fit is not positive definite: no minimum "
-              "there, so no sigma")  # fmt: skip
-    if pb.members > 1:
-        print("derivative horizon: " + (f"{h:.3f} s (the members' dZ/dC_S scatter more than "
-              "their mean after it)" if h is not None else "none within the window"))  # fmt: skip
+        said = (f"{h:.3f} s (the members' dZ/dC_S scatter more than their mean after it)"
+                if h is not None else "none within the window")  # fmt: skip
+        print(f"derivative horizon: {said}")
     band = None
     if plot and scan is None:
         width = 3 * u.cs_std if math.isfinite(u.cs_std) else 0.1
@@ -618,7 +669,7 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None):
         scan = profile_scan(pb, np.unique(grid), evaluate=ev)
     if plot:
         band = ev(cs)
-    if scan is not None:
+    if scan is not None and estimate is None:
         lo, hi = profile_interval(scan)
         print(f"profile likelihood: 1-sigma interval [{lo:.4f}, {hi:.4f}]")
     return u, band, scan, h
@@ -677,7 +728,12 @@ def synthetic_problem(pb, cs_true: float, *, t0: float = 0.0):
     return dataclasses.replace(pb, data=out, t_min=0.0)
 
 
-def plot_fit(path, pb, h0, h1, theta0, theta1, history, *, band=None, scan=None):
+#: Height (NLL units) of the profile panel's view, in thirds.
+SMOOTH_PLOT = 10.0
+
+
+def plot_fit(path, pb, h0, h1, theta0, theta1, history, *, band=None, scan=None,
+             estimate=None):  # fmt: skip
     """The front before and after the fit over the data, and the loss history; with
     ``band`` (t, histories of the ensemble at the fit) the members' mean +- sd of every
     observed series over the data and their stated errors, and with ``scan``
@@ -728,8 +784,19 @@ def plot_fit(path, pb, h0, h1, theta0, theta1, history, *, band=None, scan=None)
     ax.legend(fontsize=8)
     if scan is not None:
         px = axes[-2]
-        px.plot(scan.cs, scan.nll - scan.nll.min(), "o-")
+        order = np.argsort(scan.cs)
+        px.plot(scan.cs[order], (scan.nll - scan.nll.min())[order], "o-", ms=4,
+                label="scan (t0 profiled)")  # fmt: skip
         px.axhline(0.5, color="k", lw=0.8, ls="--")
+        if estimate is not None:
+            from calibrate.uncertainty import smoothed_profile
+
+            g, fg = smoothed_profile(scan, estimate)
+            px.plot(g, fg - scan.nll.min(), "C3", label=f"degree-{estimate.degree} fit")
+            px.axvspan(estimate.cs - estimate.cs_std, estimate.cs + estimate.cs_std,
+                       color="C3", alpha=0.15, label="C_S +- sigma")  # fmt: skip
+            px.set_ylim(-2, 3 * SMOOTH_PLOT)
+            px.legend(fontsize=8)
         px.set_xlabel("C_S")
         px.set_ylabel("profile NLL - min (t0 profiled)")
         px.set_title("profile likelihood (dashed: 1 sigma)")

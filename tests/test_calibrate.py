@@ -75,7 +75,8 @@ def test_synthetic_twin_recovers_cs(tmp_path):
     here; both are checked against finite differences by the gradcheck test)."""
     mode = "forward"
     out = tmp_path / "fit.json"
-    rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0.2",
+    rc = calibrate_main(["fit", "--method", "gradient", "--members", "1", "--nx", "6",
+                         "--dt", "2e-4", "--synthetic", "0.2",
                          "--init-cs", "0.1", "--params", "cs", "--iterations", "12",
                          "--learning-rate", "0.5", "--ad-mode", mode,
                          "--json", str(out)])  # fmt: skip
@@ -103,7 +104,8 @@ def test_smoothed_derivative_from_values_is_exact_for_a_cubic():
 @pytest.mark.slow
 def test_values_estimator_twin_recovers_cs(tmp_path):
     out = tmp_path / "fit.json"
-    rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0.2",
+    rc = calibrate_main(["fit", "--method", "gradient", "--members", "1", "--nx", "6",
+                         "--dt", "2e-4", "--synthetic", "0.2",
                          "--init-cs", "0.1", "--params", "cs", "--iterations", "12",
                          "--learning-rate", "0.5", "--smooth", "0.01", "--nodes", "2",
                          "--estimator", "values", "--json", str(out)])  # fmt: skip
@@ -111,7 +113,8 @@ def test_values_estimator_twin_recovers_cs(tmp_path):
     res = json.loads(out.read_text())
     assert res["estimator"] == "values"
     assert res["cs"] == pytest.approx(0.2, rel=0.05)
-    assert calibrate_main(["fit", "--estimator", "values", "--params", "cs,eps"]) == 2
+    assert calibrate_main(["fit", "--method", "gradient", "--estimator", "values",
+                           "--params", "cs,eps"]) == 2  # fmt: skip
 
 
 @pytest.mark.slow
@@ -119,7 +122,8 @@ def test_values_fit_that_reaches_cs_0_stops_there(tmp_path):
     """A twin whose target is C_S = 0: the sign steps reach the bound, where the
     reflected members agree and the derivative is exactly 0; the fit stops."""
     out = tmp_path / "fit.json"
-    rc = calibrate_main(["fit", "--nx", "6", "--dt", "2e-4", "--synthetic", "0", "--init-cs",
+    rc = calibrate_main(["fit", "--method", "gradient", "--members", "1", "--nx", "6",
+                         "--dt", "2e-4", "--synthetic", "0", "--init-cs",
                          "0.04", "--params", "cs", "--iterations", "12", "--learning-rate", "1",
                          "--smooth", "0.02", "--nodes", "3", "--estimator", "values",
                          "--json", str(out)])  # fmt: skip
@@ -141,7 +145,7 @@ def test_a_fit_on_a_bound_is_flagged():
 def test_fit_rejects_bad_input(capsys):
     assert calibrate_main(["fit", "--params", "cs,zeta"]) == 2
     assert "zeta" in capsys.readouterr().err
-    assert calibrate_main(["fit", "--init-cs", "0"]) == 2
+    assert calibrate_main(["fit", "--method", "gradient", "--init-cs", "0"]) == 2
     assert "stationary" in capsys.readouterr().err
 
 
