@@ -337,11 +337,112 @@ def plot(rows: list[dict], path: str) -> None:
     plt.close(fig)  # the plot is redrawn after every row
 
 
+#: Simulated time of the ensemble speed rows (s): long enough that the neighbour
+#: rebuilds and the front's growth are the dam break's, short enough to repeat.
+ENSEMBLE_T_END = 0.1
+
+
+def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMBLE_T_END,
+                 repeats: int = 3) -> dict:  # fmt: skip
+    """One run (jaxsph.integrate.rollout, jitted, of the first member) against an
+    ensemble of ``members`` (jaxsph.ensemble.run_ensemble: the lattice jittered by
+    0.05 dx, one vmapped call), 2D dam break, `les`, to ``t_end``: both compiled
+    first, then timed alternately ``repeats`` times in this process (the machine's
+    speed drifts between runs), the fastest of each kept. Reports member-particle-steps
+    per second of each and their ratio (ensemble / single; 1 means no gain from
+    batching)."""
+    import jax
+    import numpy as np
+
+    if precision == "float64":
+        jax.config.update("jax_enable_x64", True)
+    from jaxsph.ensemble import replicate, run_ensemble
+    from jaxsph.integrate import rollout
+    from jaxsph.observables import Observer
+    from jaxsph.scenes import dam_break
+
+    sc = dam_break(nx=nx, model="les", precision=precision)
+    c = sc.config
+    n_blocks = int(math.ceil(t_end / (c.dt * c.rebuild_every)))
+    steps = n_blocks * c.rebuild_every
+    obs = Observer()
+    states = replicate(sc, members=members, jitter=0.05, seed=0)
+    single = jax.jit(lambda s: rollout(c, sc.params, s, sc.walls, n_blocks=n_blocks,
+                                       observe=obs)[1:])  # fmt: skip
+    first = jax.tree.map(lambda a: a[0], states)
+
+    def once(m):
+        t = time.perf_counter()
+        if m == 1:
+            flags = jax.block_until_ready(single(first))[1]
+        else:
+            flags = run_ensemble(sc, states, n_blocks=n_blocks, observe=obs).flags
+        if int(np.bitwise_or.reduce(np.atleast_1d(np.asarray(flags)))):
+            raise RuntimeError(f"the {m}-member run overflowed its neighbour lists")
+        return time.perf_counter() - t
+
+    compile_s = {m: once(m) for m in (1, members)}
+    best = {1: math.inf, members: math.inf}
+    for _ in range(repeats):
+        for m in (1, members):
+            best[m] = min(best[m], once(m))
+    rate = {m: m * c.n_fluid * steps / best[m] for m in best}
+    return {"kind": "ensemble", "dim": 2, "nx": nx, "model": "les", "precision": precision,
+            "members": members, "t_end": n_blocks * c.rebuild_every * c.dt, "steps": steps,
+            "n_fluid": c.n_fluid, "single_s": best[1], "ensemble_s": best[members],
+            "first_call_s": compile_s, "single_member_particle_steps_per_s": rate[1],
+            "ensemble_member_particle_steps_per_s": rate[members],
+            "ratio": rate[members] / rate[1], "repeats": repeats,
+            "devices": len(jax.devices())}  # fmt: skip
+
+
+def ensemble_main(a) -> int:
+    """``jaxsph bench --members M``: ensemble_row for each --nx (default 20) and
+    --precisions (default float32), printed and written (--json) after every row."""
+    nx = [int(v) for v in (a.nx or "20").split(",")]
+    precs = _subset("precisions", a.precisions, FULL["precisions"]) or ("float32",)
+    mach = machine()
+    rows = []
+    for n in nx:
+        for p in precs:
+            print(f"2D nx {n} les {p}: 1 run against {a.members} members, alternating",
+                  flush=True)  # fmt: skip
+            proc = subprocess.run(
+                [sys.executable, "-m", "jaxsph.cli", "bench", "--row",
+                 json.dumps({"kind": "ensemble", "nx": n, "members": a.members,
+                             "precision": p})],
+                capture_output=True, text=True,
+            )  # fmt: skip
+            if proc.returncode != 0:
+                err = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+                print(f"    failed: {err}", flush=True)
+                rows.append({"nx": n, "precision": p, "members": a.members, "error": err})
+            else:
+                row = json.loads(proc.stdout.strip().splitlines()[-1])
+                rows.append(row)
+                print(f"    single {row['single_s']:.2f} s, ensemble {row['ensemble_s']:.2f} s: "
+                      f"{row['single_member_particle_steps_per_s'] / 1e6:.3f} against "
+                      f"{row['ensemble_member_particle_steps_per_s'] / 1e6:.3f} M "
+                      f"member-particle-steps/s, ratio {row['ratio']:.2f}", flush=True)  # fmt: skip
+            if a.json:
+                with open(a.json, "w") as fh:
+                    json.dump({"machine": mach, "command": f"jaxsph bench --members "
+                               f"{a.members}", "rows": rows}, fh, indent=2)  # fmt: skip
+    return 0
+
+
 def main(a) -> int:
     """Run the matrix, one subprocess per row, writing the outputs after every row."""
     if a.row:
-        print(json.dumps(run_row(json.loads(a.row))))
+        spec = json.loads(a.row)
+        if spec.get("kind") == "ensemble":
+            spec.pop("kind")
+            print(json.dumps(ensemble_row(**spec)))
+        else:
+            print(json.dumps(run_row(spec)))
         return 0
+    if a.members:
+        return ensemble_main(a)
     nx = _subset("nx", a.nx, (QUICK if a.quick else FULL)["2d_nx"])
     precisions = _subset("precisions", a.precisions, FULL["precisions"])
     models = _subset("models", a.models, FULL["models"])

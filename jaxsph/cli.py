@@ -331,6 +331,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="LIST",
         help="only these models: a comma list from sph,xsph,les",
     )
+    b.add_argument(
+        "--members",
+        type=_count("members", minimum=2),
+        default=None,
+        metavar="M",
+        help="instead of the matrix: one run against an ensemble of M members (2D les, "
+        "--nx default 20), timed alternately in one process",
+    )
     b.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON here")
     b.add_argument("--markdown", default=None, metavar="FILE", help="write a Markdown table here")
     b.add_argument(

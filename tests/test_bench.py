@@ -78,3 +78,18 @@ def test_a_failed_last_row_is_written(tmp_path, monkeypatch, capsys):
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 3 and all(r["error"] == "Error: boom" for r in rows)
     assert md.read_text().rstrip().endswith("Failed row: 2D nx 10 les float32: Error: boom")
+
+
+@pytest.mark.slow
+def test_an_ensemble_row_counts_every_members_steps():
+    """2D nx = 6 to 0.02 s, 2 members: the step count is the dam break's at its dt, and
+    each side's rate is members x particles x steps over its own time (speed itself is
+    not asserted)."""
+    row = bench.ensemble_row(nx=6, members=2, precision="float32", t_end=0.02, repeats=1)
+    c = dam_break(nx=6, model="les").config
+    assert row["n_fluid"] == c.n_fluid == 72 and row["steps"] % c.rebuild_every == 0
+    assert row["steps"] * c.dt == pytest.approx(0.02, abs=c.rebuild_every * c.dt)
+    n = row["n_fluid"] * row["steps"]
+    assert row["single_member_particle_steps_per_s"] == pytest.approx(n / row["single_s"])
+    assert row["ensemble_member_particle_steps_per_s"] == pytest.approx(2 * n / row["ensemble_s"])
+    assert row["ratio"] == pytest.approx(2 * row["single_s"] / row["ensemble_s"])
