@@ -454,6 +454,10 @@ def cmd_fit(a) -> int:
     what = "NLL" if pb.likelihood else "loss"
 
     def show(rec):
+        if a.method == "scan":
+            print(f"scan {rec['iteration']:3d}  C_S {rec['cs']:.4f}  NLL {rec['loss']:.4f}  "
+                  f"best t0 {1e3 * rec['t0']:.2f} ms", flush=True)  # fmt: skip
+            return
         parts = "  ".join(
             f"{k} {rec[k]:.5f}" + (f" (grad {rec['grad_' + k]:+.3e})" if "grad_" + k in rec else "")
             for k in names

@@ -312,15 +312,14 @@ def scan_fit(problem: Problem, cs_values, *, refine: int = 0, evaluate=None, cal
     t_start = time.perf_counter()
     history = []
 
+    def record(c, f, s):
+        rec = {"iteration": len(history), "loss": f, "cs": c, "t0": s, "learning_rate": 0.0}
+        history.append(rec)
+        if callback:
+            callback(rec)
+
     def scan_of(values):
-        out = profile_scan(pb, values, evaluate=ev)
-        for c, f, s in zip(out.cs, out.nll, out.t0, strict=True):
-            rec = {"iteration": len(history), "loss": float(f), "cs": float(c), "t0": float(s),
-                   "learning_rate": 0.0}  # fmt: skip
-            history.append(rec)
-            if callback:
-                callback(rec)
-        return out
+        return profile_scan(pb, values, evaluate=ev, callback=record)
 
     scan = scan_of(cs_values)
     if refine:

@@ -147,9 +147,9 @@ class ProfileScan(NamedTuple):
         return self.cs, self.nll, self.t0, k
 
 
-def profile_scan(problem: Problem, cs_values, *, evaluate=None) -> ProfileScan:
+def profile_scan(problem: Problem, cs_values, *, evaluate=None, callback=None) -> ProfileScan:
     """NLL minimised over t0 (likelihood.best_t0, on the stored histories) at each C_S;
-    one ensemble run per value, compiled once."""
+    one ensemble run per value, compiled once. callback(cs, nll, t0) after each."""
     ev = history_evaluator(problem) if evaluate is None else evaluate
     nll, t0s, curv = [], [], []
     for c in cs_values:
@@ -160,6 +160,8 @@ def profile_scan(problem: Problem, cs_values, *, evaluate=None) -> ProfileScan:
         nll.append(f)
         t0s.append(float(s))
         curv.append(k)
+        if callback:
+            callback(float(c), f, float(s))
     return ProfileScan(np.asarray(cs_values, float), np.asarray(nll), np.asarray(t0s),
                        np.asarray(curv))  # fmt: skip
 
