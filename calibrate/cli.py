@@ -445,6 +445,8 @@ def cmd_fit(a) -> int:
             "in C_S): start above 0"
         )
     _check_outputs(a)
+    if "," in a.data:
+        return _fit_joint(a, names)
     pb = likelihood_problem(problem_from_args(a), a)
     if a.synthetic is not None:
         pb = synthetic_problem(pb, a.synthetic, t0=a.synthetic_t0 or 0.0)
@@ -581,6 +583,69 @@ def cmd_fit(a) -> int:
     if a.plot:
         plot_fit(a.plot, pb, h0, h1, theta, theta_fit, res.history, band=band, scan=scan,
                  estimate=est)  # fmt: skip
+    return 0
+
+
+def _fit_joint(a, names) -> int:
+    """calibrate fit --data A,B,...: one C_S, a t0 per experiment (fit.joint_scan_fit);
+    each dataset compared through the requested observables it has."""
+    import time
+
+    import numpy as np
+
+    from calibrate.fit import joint_scan_fit
+
+    datasets = [s.strip() for s in a.data.split(",") if s.strip()]
+    if len(datasets) < 2 or len(set(datasets)) != len(datasets):
+        raise UsageError(f"--data {a.data!r}: a joint fit names two or more different datasets")
+    if a.method != "scan":
+        raise UsageError("a joint fit of several datasets is a profile scan: --method scan")
+    if a.synthetic is not None:
+        raise UsageError("--synthetic replaces one dataset's points: give a single --data")
+    want = [s.strip() for s in a.observables.split(",") if s.strip()]
+    problems = []
+    for name in datasets:
+        b = argparse.Namespace(**{**vars(a), "data": name})
+        pb = problem_from_args(b)
+        have = [k for k in want if k == "front" or getattr(pb.data, k, None) is not None]
+        b.observables = ",".join(have or ["front"])
+        problems.append(likelihood_problem(pb, b))
+    for pb in problems:
+        c = pb.scene.config
+        print(f"{pb.data.name} (L = {pb.data.L} m): {c.dim}D, nx {a.nx}, {c.n_fluid} fluid "
+              f"particles, {pb.n_blocks * c.rebuild_every} steps of {c.dt:g} s; "
+              f"{pb.members} members jittered by {pb.jitter:g} dx (seed {pb.seed}), "
+              f"{'+'.join(pb.observables)}", flush=True)  # fmt: skip
+
+    def show(k, c, f, s):
+        print(f"scan {problems[k].data.name:>22s}  C_S {c:.4f}  NLL {f:.4f}  best t0 "
+              f"{1e3 * s:.2f} ms", flush=True)  # fmt: skip
+
+    grid = np.linspace(*BOUNDS["cs"], a.scan)
+    start = time.perf_counter()
+    scans, joint, est = joint_scan_fit(problems, grid, refine=a.refine, callback=show)
+    seconds = time.perf_counter() - start
+    e = est[0]
+    print(f"C_S = {e.cs:.4f} +- {e.cs_std:.4f} (profile likelihood) +- {e.cs_mc:.4f} (Monte "
+          f"Carlo)   from {int(e.used.sum())} of {len(e.used)} points of the summed "
+          f"profile; Laplace sigma {e.cs_laplace:.4f}   ({seconds:.1f} s)")  # fmt: skip
+    for pb, ek in zip(problems, est, strict=True):
+        print(f"  t0 {pb.data.name}: {1e3 * ek.t0:.2f} +- {1e3 * ek.t0_std:.2f} ms   corr "
+              f"with C_S {ek.corr:+.2f}")  # fmt: skip
+    _write_json(
+        a.json,
+        {"cs": e.cs, "cs_std": e.cs_std, "cs_laplace": e.cs_laplace, "cs_mc": e.cs_mc,
+         "t0": {pb.data.name: ek.t0 for pb, ek in zip(problems, est, strict=True)},
+         "t0_std": {pb.data.name: ek.t0_std for pb, ek in zip(problems, est, strict=True)},
+         "corr_cs_t0": {pb.data.name: ek.corr for pb, ek in zip(problems, est, strict=True)},
+         "members": a.members, "jitter": a.jitter, "seed": a.seed, "method": "scan",
+         "data": datasets, "observables": [list(pb.observables) for pb in problems],
+         "profile": {"cs": joint.cs.tolist(), "nll": joint.nll.tolist(),
+                     "used": e.used.tolist(),
+                     "each": {pb.data.name: s.nll.tolist()
+                              for pb, s in zip(problems, scans, strict=True)}},
+         "seconds": seconds, "nx": a.nx, "dim": a.dim, "fitted": names},
+    )  # fmt: skip
     return 0
 
 

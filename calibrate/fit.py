@@ -330,3 +330,49 @@ def scan_fit(problem: Problem, cs_values, *, refine: int = 0, evaluate=None, cal
                     loss_final=best["loss"], history=history,
                     seconds=time.perf_counter() - t_start)  # fmt: skip
     return res, scan, est
+
+
+def joint_scan_fit(problems, cs_values, *, refine: int = 0, evaluate=None, callback=None):
+    """One C_S for several experiments, a t0 for each: the sum of their profile NLLs
+    (each problems[k] a likelihood Problem with its own scene, data and t0; their
+    members are independent, so the NLLs add), scanned on ``cs_values`` and then
+    ``refine`` values across the bottom of the sum (refine_grid). callback(k, cs, nll,
+    t0) after every run; evaluate: one cs -> (t, histories) per problem (default
+    uncertainty.history_evaluator). Each experiment's NLL is tempered by its own Birge ratio
+    (uncertainty.scan_estimate) before the sum. Returns (each problem's ProfileScan,
+    the summed ProfileScan, one ScanEstimate per problem: the same C_S +- sigma, and
+    that experiment's t0 +- sigma and Birge ratio under the joint profile)."""
+    from calibrate.uncertainty import (
+        ProfileScan,
+        birge_ratio,
+        history_evaluator,
+        profile_scan,
+        scan_estimate,
+    )
+
+    pbs = [dataclasses.replace(pb, profile_t0=True) for pb in problems]
+    if not pbs or not all(pb.likelihood for pb in pbs):
+        raise ValueError("the joint scan adds ensemble likelihoods: set likelihood on each")
+    evs = [history_evaluator(pb) for pb in pbs] if evaluate is None else list(evaluate)
+
+    def scan_all(values):
+        out = []
+        for k, (pb, ev) in enumerate(zip(pbs, evs, strict=True)):
+            cb = (lambda c, f, s, k=k: callback(k, c, f, s)) if callback else None
+            out.append(profile_scan(pb, values, evaluate=ev, callback=cb))
+        return out
+
+    def total(scans):
+        # Each experiment's NLL tempered by its own Birge ratio (scan_estimate).
+        nll = sum(s.nll / birge_ratio(s) for s in scans)
+        return ProfileScan(scans[0].cs, nll, scans[0].t0, scans[0].t0_curvature)
+
+    scans = scan_all(np.asarray(cs_values, float))
+    if refine:
+        more = scan_all(refine_grid(total(scans), refine))
+        scans = [s.merged(m) for s, m in zip(scans, more, strict=True)]
+    joint = total(scans)
+    est = [scan_estimate(ProfileScan(joint.cs, joint.nll, s.t0, s.t0_curvature / birge_ratio(s)),
+                         temper=False)._replace(birge=birge_ratio(s))
+           for s in scans]  # fmt: skip
+    return scans, joint, est

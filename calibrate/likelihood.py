@@ -75,18 +75,35 @@ def ensemble_histories(problem: Problem, params, *, states=None):
     return t, hist, flags
 
 
-def nll_from_histories(problem: Problem, t, hist, t0):
-    """The NLL (module docstring) of the stored histories (t (B+1,), one (M, B+1) array
-    in m per observable) with gate delay t0 (s). Differentiable in hist and t0."""
-    total = jnp.zeros((), hist[0].dtype)
+def _residuals(problem: Problem, t, hist, t0):
+    """[(mu - y, v)] per series: the members' mean less the data at t_i - t0, and the
+    variance v = var (1 + 1/M) + sd^2 (module docstring)."""
+    out = []
     for s, h in zip(series(problem), hist, strict=True):
         ts = jnp.asarray(s.t, h.dtype) - t0
         y = jax.vmap(jnp.interp, (None, None, 0))(ts, t, h) / s.scale  # (M, P)
         mu, var = mean_var(y, 0)
         v = var * (1.0 + 1.0 / y.shape[0]) + jnp.asarray(s.sd, h.dtype) ** 2
-        r = mu - jnp.asarray(s.y, h.dtype)
+        out.append((mu - jnp.asarray(s.y, h.dtype), v))
+    return out
+
+
+def nll_from_histories(problem: Problem, t, hist, t0):
+    """The NLL (module docstring) of the stored histories (t (B+1,), one (M, B+1) array
+    in m per observable) with gate delay t0 (s). Differentiable in hist and t0."""
+    total = jnp.zeros((), hist[0].dtype)
+    for r, v in _residuals(problem, t, hist, t0):
         total = total + 0.5 * jnp.sum(r**2 / v + jnp.log(2.0 * math.pi * v))
     return total
+
+
+def chi2_from_histories(problem: Problem, t, hist, t0):
+    """(sum over every point of (mu - y)^2 / v, the number of points): the NLL's
+    misfit term alone. Where the model is right it is about the number of points less
+    the fitted parameters; far more says the model misses the data by more than the
+    members' scatter and the stated errors (uncertainty.birge_ratio)."""
+    res = _residuals(problem, t, hist, t0)
+    return sum(float(jnp.sum(r**2 / v)) for r, v in res), sum(int(r.shape[0]) for r, _ in res)
 
 
 def best_t0(problem: Problem, t, hist):

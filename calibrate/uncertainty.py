@@ -35,7 +35,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from calibrate.likelihood import best_t0, ensemble_histories, nll_from_histories
+from calibrate.likelihood import (
+    best_t0,
+    chi2_from_histories,
+    ensemble_histories,
+    nll_from_histories,
+)
 from calibrate.loss import Adaptive, Problem
 from jaxsph.ensemble import replicate
 
@@ -126,44 +131,60 @@ def uncertainty(
 
 
 class ProfileScan(NamedTuple):
-    """The profile likelihood: C_S values, min over t0 of the NLL, the t0 used (s), and
-    d2 NLL / dt0^2 there (1/s^2, exact on the stored histories; NaN where not taken)."""
+    """The profile likelihood: C_S values, min over t0 of the NLL, the t0 used (s),
+    d2 NLL / dt0^2 there (1/s^2, exact on the stored histories), the misfit chi^2
+    there (likelihood.chi2_from_histories; None or NaN where not taken) and the number
+    of data points."""
 
     cs: np.ndarray
     nll: np.ndarray
     t0: np.ndarray
     t0_curvature: np.ndarray | None = None
+    chi2: np.ndarray | None = None
+    points: int = 0
 
     def merged(self, other: ProfileScan) -> ProfileScan:
         """Both scans' points, sorted by C_S (a value in both keeps this scan's)."""
         cs = np.concatenate([self.cs, other.cs])
         _, first = np.unique(cs, return_index=True)
-        parts = [np.concatenate([np.asarray(a, float), np.asarray(b, float)])[first]
-                 for a, b in zip(self._curv(), other._curv(), strict=True)]  # fmt: skip
-        return ProfileScan(*parts)
 
-    def _curv(self):
-        k = np.full(len(self.cs), np.nan) if self.t0_curvature is None else self.t0_curvature
-        return self.cs, self.nll, self.t0, k
+        def col(x, n):
+            return np.full(n, np.nan) if x is None else np.asarray(x, float)
+
+        parts = [np.concatenate([col(a, len(self.cs)), col(b, len(other.cs))])[first]
+                 for a, b in zip(self[:5], other[:5], strict=True)]  # fmt: skip
+        return ProfileScan(*parts, points=self.points or other.points)
 
 
 def profile_scan(problem: Problem, cs_values, *, evaluate=None, callback=None) -> ProfileScan:
     """NLL minimised over t0 (likelihood.best_t0, on the stored histories) at each C_S;
     one ensemble run per value, compiled once. callback(cs, nll, t0) after each."""
     ev = history_evaluator(problem) if evaluate is None else evaluate
-    nll, t0s, curv = [], [], []
+    nll, t0s, curv, chi2, n = [], [], [], [], 0
     for c in cs_values:
         t, hist = ev(c)
         t, hist = jnp.asarray(t), tuple(jnp.asarray(h) for h in hist)
         s = best_t0(problem, t, hist) if problem.profile_t0 else jnp.zeros((), t.dtype)
         f, _, k = _t0_derivatives(problem, t, hist, float(s))
+        x2, n = chi2_from_histories(problem, t, hist, s)
         nll.append(f)
         t0s.append(float(s))
         curv.append(k)
+        chi2.append(x2)
         if callback:
             callback(float(c), f, float(s))
     return ProfileScan(np.asarray(cs_values, float), np.asarray(nll), np.asarray(t0s),
-                       np.asarray(curv))  # fmt: skip
+                       np.asarray(curv), np.asarray(chi2), n)  # fmt: skip
+
+
+def birge_ratio(scan: ProfileScan, *, fitted: int = 2) -> float:
+    """chi^2 / (points - fitted) at the scan's lowest NLL, at least 1: how far the
+    model misses the data beyond the members' scatter and the stated errors. 1 where
+    the chi^2 is not known."""
+    if scan.chi2 is None or scan.points <= fitted:
+        return 1.0
+    x2 = float(np.asarray(scan.chi2)[int(np.argmin(scan.nll))])
+    return max(1.0, x2 / (scan.points - fitted)) if math.isfinite(x2) else 1.0
 
 
 def profile_interval(scan: ProfileScan, level: float = 0.5) -> tuple[float, float]:
@@ -242,7 +263,8 @@ class ScanEstimate(NamedTuple):
     Var(t0(C_S))) under the same weights; corr: their correlation. degree: of the
     polynomial; residual_sd: the scan's scatter about it (NLL units); used: the fitted
     points (mask over the scan); at_edge: the smoothed minimum is on the edge of the
-    fitted points, so it may lie beyond the scan."""
+    fitted points, so it may lie beyond the scan. birge: the Birge ratio the NLL was
+    divided by (birge_ratio; 1 where the model fits within its errors)."""
 
     cs: float
     cs_std: float
@@ -255,6 +277,7 @@ class ScanEstimate(NamedTuple):
     residual_sd: float
     used: np.ndarray
     at_edge: bool
+    birge: float = 1.0
 
 
 def _smooth(c, f, degree):
@@ -278,7 +301,9 @@ def smoothed_profile(scan: ProfileScan, estimate: ScanEstimate):
     return g, _smooth(c, f, estimate.degree)(g)
 
 
-def scan_estimate(scan: ProfileScan, *, cut: float = SMOOTH_CUT, seed: int = 0) -> ScanEstimate:
+def scan_estimate(
+    scan: ProfileScan, *, cut: float = SMOOTH_CUT, seed: int = 0, temper: bool = True
+) -> ScanEstimate:
     """C_S +- sigma and t0 +- sigma from a profile scan (module docstring).
 
     The points with NLL - min <= cut (at least the five nearest the lowest) get a
@@ -287,12 +312,19 @@ def scan_estimate(scan: ProfileScan, *, cut: float = SMOOTH_CUT, seed: int = 0) 
     cs is the mean of exp(-NLL) under it, which stays put where the bottom is flat and
     the minimum would wander with the noise. t0 and its spread come from a quadratic
     fit of the scan's profiled t0 and the exact t0 curvature at each point, weighted
-    like C_S."""
-    c, f = np.asarray(scan.cs, float), np.asarray(scan.nll, float)
+    like C_S.
+
+    temper: where the misfit chi^2 at the lowest point exceeds its degrees of freedom
+    (birge_ratio B > 1: the model misses the data by more than the members' scatter
+    and the stated errors allow), the NLL and the t0 curvature are divided by B before
+    all of the above, which widens every sigma by sqrt(B) (the Birge scale factor: the
+    errors are taken as sqrt(B) times larger, the misfit as model error)."""
+    b = birge_ratio(scan) if temper else 1.0
+    c, f = np.asarray(scan.cs, float), np.asarray(scan.nll, float) / b
     order = np.argsort(c)
     c, f, t0 = c[order], f[order], np.asarray(scan.t0, float)[order]
     kt = scan.t0_curvature
-    kt = np.full(len(c), np.nan) if kt is None else np.asarray(kt, float)[order]
+    kt = np.full(len(c), np.nan) if kt is None else np.asarray(kt, float)[order] / b
     used = f - f.min() <= cut
     if used.sum() < 5:
         j = int(np.argmin(f))
@@ -329,4 +361,4 @@ def scan_estimate(scan: ProfileScan, *, cut: float = SMOOTH_CUT, seed: int = 0) 
     edge = k in (0, len(g) - 1)
     t_cs = float(np.interp(cs, g, tg))
     return ScanEstimate(cs, sd, lap, mc, t_cs, t_sd, corr, degree, rsd,
-                        used[np.argsort(order)], edge)  # fmt: skip
+                        used[np.argsort(order)], edge, b)  # fmt: skip

@@ -236,3 +236,70 @@ def test_scan_estimate_of_a_flat_bottomed_profile_is_its_likelihood_spread():
     want = 0.04 * math.sqrt(math.gamma(0.75) / math.gamma(0.25))
     assert e.cs_std == pytest.approx(want, rel=0.02)
     assert not e.cs_laplace < 2 * want  # NaN or far wider: no curvature at the bottom
+
+
+def _linear_problem(scene, speed_at, sd, delay):
+    """Data of a front Z = 1 + speed (t - delay), speed = speed_at(0.13); the model's
+    front moves at speed_at(C_S) from t = 0; one member (var = 0, so the NLL is the
+    weighted least squares of the stated errors)."""
+    td = np.linspace(0.03, 0.24, 8)
+    pb = _problem(scene, td, _linear(td, speed_at(0.13), delay), np.full(8, sd), profile_t0=True)
+    t = np.linspace(0.0, 0.3, 601)
+    return pb, lambda cs: (t, (_linear(t, speed_at(cs))[None] * L,))
+
+
+def _moments(c, f):
+    """Mean and sd of exp(-f) on the dense uniform grid c."""
+    w = np.exp(-(f - f.min()))
+    w /= w.sum()
+    mu = np.sum(w * c)
+    return mu, np.sqrt(np.sum(w * (c - mu) ** 2))
+
+
+@pytest.mark.slow
+def test_joint_scan_adds_the_experiments_information_and_keeps_a_t0_each(scene):
+    """Two experiments of one C_S, each front linear in C_S, their gate delays 5 and
+    2 ms: from a coarse scan and 15 refined points, each fit and the joint one give the
+    mean (within 0.1 sigma) and spread (within 15 %) of exp(-NLL) of a dense scan
+    (121 points) of their own profile or of the sum of both, each experiment keeps its own t0, and the joint sigma is below
+    either alone."""
+    from calibrate.fit import joint_scan_fit
+
+    a, ev_a = _linear_problem(scene, lambda c: 12.0 - 20.0 * c, 0.05, 0.005)
+    b, ev_b = _linear_problem(scene, lambda c: 9.0 - 8.0 * c, 0.03, 0.002)
+    grid, dense = np.linspace(0.0, 0.4, 9), np.linspace(0.0, 0.3, 121)
+    exact, single = [], []
+    for pb, ev in ((a, ev_a), (b, ev_b)):
+        _, _, est = scan_fit(pb, grid, refine=15, evaluate=ev)
+        exact.append(profile_scan(pb, dense, evaluate=ev).nll)
+        mu, sd = _moments(dense, exact[-1])
+        # The profile has a kink where the best t0 reaches its bound 0, which a
+        # polynomial follows only roughly.
+        assert est.cs == pytest.approx(mu, abs=0.1 * sd) and est.birge == 1.0
+        assert est.cs_std == pytest.approx(sd, rel=0.15)
+        single.append(est.cs_std)
+    scans, joint, est = joint_scan_fit([a, b], grid, refine=15, evaluate=[ev_a, ev_b])
+    mu, sd = _moments(dense, exact[0] + exact[1])
+    assert est[0].cs == pytest.approx(mu, abs=0.1 * sd) and abs(mu - 0.13) < sd
+    assert est[0].cs_std == pytest.approx(sd, rel=0.15) and sd < min(single)
+    assert est[0].t0 == pytest.approx(0.005, abs=0.2 * est[0].t0_std)
+    assert est[1].t0 == pytest.approx(0.002, abs=0.2 * est[1].t0_std)
+    assert len(scans) == 2 and np.allclose(joint.nll, scans[0].nll + scans[1].nll)
+
+
+def test_a_misfit_beyond_the_errors_widens_sigma_by_the_birge_factor():
+    """The same quadratic profile with chi^2 = 4 (points - 2) at its minimum: sigma
+    and t0's spread double (B = 4); with chi^2 below its degrees of freedom nothing
+    changes (B = 1)."""
+    from calibrate.uncertainty import ProfileScan, scan_estimate
+
+    c = np.linspace(0.0, 0.3, 31)  # +-3.75 sigma of the widened profile
+    f = (c - 0.15) ** 2 / (2 * 0.02**2)
+    t0, k0 = 0.004 - 0.05 * (c - 0.15), np.full(31, 1e7)
+    fit = ProfileScan(c, f, t0, k0, np.full(31, 10.0), 12)
+    bad = ProfileScan(c, f, t0, k0, np.full(31, 40.0), 12)
+    e1, e4 = scan_estimate(fit), scan_estimate(bad)
+    assert e1.birge == 1.0 and e4.birge == pytest.approx(4.0)
+    assert e4.cs == pytest.approx(e1.cs, abs=1e-6)
+    assert e4.cs_std == pytest.approx(2 * e1.cs_std, rel=0.05)
+    assert e4.t0_std == pytest.approx(2 * e1.t0_std, rel=0.05)
