@@ -541,6 +541,7 @@ def cmd_fit(a) -> int:
             "cs_std": num(unc.cs_std) if unc else None,
             "cs_laplace": num(est.cs_laplace) if est else None,
             "cs_mc": num(est.cs_mc) if est else None,
+            "birge": num(est.birge) if est else None,
             "method": a.method,
             "t0_std": num(unc.t0_std) if unc else None,
             "corr_cs_t0": num(unc.corr) if unc else None,
@@ -631,13 +632,15 @@ def _fit_joint(a, names) -> int:
           f"profile; Laplace sigma {e.cs_laplace:.4f}   ({seconds:.1f} s)")  # fmt: skip
     for pb, ek in zip(problems, est, strict=True):
         print(f"  t0 {pb.data.name}: {1e3 * ek.t0:.2f} +- {1e3 * ek.t0_std:.2f} ms   corr "
-              f"with C_S {ek.corr:+.2f}")  # fmt: skip
+              f"with C_S {ek.corr:+.2f}   chi^2 / dof {ek.birge:.1f}"
+              + (" (its NLL divided by it)" if ek.birge > 1 else ""))  # fmt: skip
     _write_json(
         a.json,
         {"cs": e.cs, "cs_std": e.cs_std, "cs_laplace": e.cs_laplace, "cs_mc": e.cs_mc,
          "t0": {pb.data.name: ek.t0 for pb, ek in zip(problems, est, strict=True)},
          "t0_std": {pb.data.name: ek.t0_std for pb, ek in zip(problems, est, strict=True)},
          "corr_cs_t0": {pb.data.name: ek.corr for pb, ek in zip(problems, est, strict=True)},
+         "birge": {pb.data.name: ek.birge for pb, ek in zip(problems, est, strict=True)},
          "members": a.members, "jitter": a.jitter, "seed": a.seed, "method": "scan",
          "data": datasets, "observables": [list(pb.observables) for pb in problems],
          "profile": {"cs": joint.cs.tolist(), "nll": joint.nll.tolist(),
@@ -709,6 +712,10 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
         print(f"  from {int(e.used.sum())} of {len(e.used)} scan points (NLL scatter "
               f"{e.residual_sd:.2f} about a degree-{e.degree} fit); Laplace sigma at its "
               f"minimum {e.cs_laplace:.4f}")  # fmt: skip
+        if e.birge > 1:
+            print(f"note: the model misses the data by more than its errors allow (chi^2 / "
+                  f"dof = {e.birge:.1f} at the minimum): every sigma is widened by "
+                  f"sqrt({e.birge:.1f}) = {math.sqrt(e.birge):.1f}")  # fmt: skip
         if math.isfinite(e.cs_laplace) and not 0.67 < e.cs_laplace / e.cs_std < 1.5:
             print("note: the profile is not quadratic near its minimum, so the Laplace "
                   "sigma differs from the profile's spread; the spread is the one to "
@@ -816,8 +823,10 @@ def plot_fit(path, pb, h0, h1, theta0, theta1, history, *, band=None, scan=None,
     d = pb.window
     scale = math.sqrt(2 * 9.81 / d.L)
     has_height = band is not None and "height" in pb.observables
-    n = 2 + has_height + (scan is not None)
-    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4))
+    # A scan fit's history is its profile, drawn in its own panel.
+    n = 1 + has_height + (scan is not None) + (estimate is None)
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4), squeeze=False)
+    axes = list(axes[0])
     ax = axes[0]
     for (t, x), th, lab in ((h0, theta0, "before"), (h1, theta1, "after")):
         ax.plot(
@@ -852,28 +861,33 @@ def plot_fit(path, pb, h0, h1, theta0, theta1, history, *, band=None, scan=None,
                 cx.legend(fontsize=8)
     ax.legend(fontsize=8)
     if scan is not None:
-        px = axes[-2]
+        px = axes[1 + has_height]
         order = np.argsort(scan.cs)
-        px.plot(scan.cs[order], (scan.nll - scan.nll.min())[order], "o-", ms=4,
-                label="scan (t0 profiled)")  # fmt: skip
+        b = 1.0 if estimate is None else estimate.birge
+        f = scan.nll / b
+        px.plot(scan.cs[order], (f - f.min())[order], "o-", ms=4,
+                label="scan (t0 profiled)" + (f", NLL / {b:.1f}" if b > 1 else ""))  # fmt: skip
         px.axhline(0.5, color="k", lw=0.8, ls="--")
         if estimate is not None:
             from calibrate.uncertainty import smoothed_profile
 
             g, fg = smoothed_profile(scan, estimate)
-            px.plot(g, fg - scan.nll.min(), "C3", label=f"degree-{estimate.degree} fit")
+            fg = fg - f.min()
+            px.plot(g, fg, "C3", label=f"degree-{estimate.degree} fit")
             px.axvspan(estimate.cs - estimate.cs_std, estimate.cs + estimate.cs_std,
                        color="C3", alpha=0.15, label="C_S +- sigma")  # fmt: skip
-            px.set_ylim(-2, 3 * SMOOTH_PLOT)
+            top = float(np.max(fg))
+            px.set_ylim(-1, min(3 * SMOOTH_PLOT, max(5.0, 1.1 * top)))
             px.legend(fontsize=8)
         px.set_xlabel("C_S")
         px.set_ylabel("profile NLL - min (t0 profiled)")
         px.set_title("profile likelihood (dashed: 1 sigma)")
-    bx = axes[-1]
-    losses = [h["loss"] for h in history]
-    (bx.plot if pb.likelihood else bx.semilogy)(losses, "o-")
-    bx.set_xlabel("iteration")
-    bx.set_ylabel("NLL" if pb.likelihood else "loss (mean squared dZ)")
+    if estimate is None:
+        bx = axes[-1]
+        losses = [h["loss"] for h in history]
+        (bx.plot if pb.likelihood else bx.semilogy)(losses, "o-")
+        bx.set_xlabel("iteration")
+        bx.set_ylabel("NLL" if pb.likelihood else "loss (mean squared dZ)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
 

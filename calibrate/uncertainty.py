@@ -295,8 +295,9 @@ def _moments(g, fg):
 
 
 def smoothed_profile(scan: ProfileScan, estimate: ScanEstimate):
-    """(C_S grid, smoothed NLL) over the points an estimate used, for plotting."""
-    c, f = np.asarray(scan.cs, float)[estimate.used], np.asarray(scan.nll, float)[estimate.used]
+    """(C_S grid, smoothed NLL / birge) over the points an estimate used, for plotting."""
+    used = estimate.used
+    c, f = np.asarray(scan.cs, float)[used], np.asarray(scan.nll, float)[used] / estimate.birge
     g = np.linspace(c.min(), c.max(), 201)
     return g, _smooth(c, f, estimate.degree)(g)
 
