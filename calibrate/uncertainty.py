@@ -280,10 +280,18 @@ class ScanEstimate(NamedTuple):
     birge: float = 1.0
 
 
+#: NLL rise (above the fitted points' lowest) at which scan_estimate's fit weighs a
+#: point half as much as the lowest: the bottom carries the likelihood, the walls only
+#: bound it.
+BOTTOM = 2.0
+
+
 def _smooth(c, f, degree):
-    """(poly, centre, scale): least-squares polynomial of f in the scaled C_S."""
+    """Weighted least-squares polynomial of f in C_S (weights 1 / (1 + rise / BOTTOM),
+    in the scaled variable)."""
     mid, half = 0.5 * (c.max() + c.min()), max(0.5 * (c.max() - c.min()), 1e-12)
-    return np.polynomial.Polynomial.fit(c, f, degree, domain=[mid - half, mid + half])
+    w = 1.0 / (1.0 + (f - f.min()) / BOTTOM)
+    return np.polynomial.Polynomial.fit(c, f, degree, w=w, domain=[mid - half, mid + half])
 
 
 def _moments(g, fg):
@@ -308,7 +316,8 @@ def scan_estimate(
     """C_S +- sigma and t0 +- sigma from a profile scan (module docstring).
 
     The points with NLL - min <= cut (at least the five nearest the lowest) get a
-    least-squares polynomial, of degree 4 from 9 points and 2 below: the profile's
+    least-squares polynomial weighted towards the bottom (BOTTOM), of degree 4 from 9
+    points and 2 below: the profile's
     bottom can be flatter than a parabola, and a quartic needs the points to tell.
     cs is the mean of exp(-NLL) under it, which stays put where the bottom is flat and
     the minimum would wander with the noise. t0 and its spread come from a quadratic
@@ -350,7 +359,7 @@ def scan_estimate(
     draws = [_moments(g, _smooth(cu, fu + rsd * rng.standard_normal(len(cu)), degree)(g))[1]
              for _ in range(BOOTSTRAP if rsd > 0 else 0)]  # fmt: skip
     mc = float(np.std(draws, ddof=1)) if len(draws) > 1 else 0.0
-    tfit = _smooth(cu, t0[used], min(2, len(cu) - 1))
+    tfit = np.polynomial.Polynomial.fit(cu, t0[used], min(2, len(cu) - 1))
     tg = np.clip(tfit(g), t0[used].min(), t0[used].max())
     kg = np.interp(g, cu, kt[used])
     t_mu = float(np.sum(w * tg))

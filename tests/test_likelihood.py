@@ -93,10 +93,25 @@ def test_hessian_sigma_matches_the_profile_likelihood_width(scene):
     # t0 known: the conditional sigma, smaller than the marginal one.
     u1 = uncertainty(pb, 0.13, t0=0.005, step=0.02, evaluate=evaluate, fit_t0=False)
     assert u1.cs_std < u.cs_std
-    # The scan fit finds the truth from a coarse grid (a parabola through three points).
-    res, coarse = scan_fit(pb, np.linspace(0.0, 0.4, 9), evaluate=evaluate)
-    assert res.theta["cs"] == pytest.approx(0.13, abs=0.3 * u.cs_std)  # grid step 2.7 sigma
-    assert res.theta["t0"] == pytest.approx(0.005, abs=0.3 * u.t0_std) and len(coarse.cs) == 9
+    # The scan fit from a coarse grid (step 2.7 sigma) and 11 points across its bottom
+    # gives the truth, the same sigma and t0's.
+    res, scan, est = scan_fit(pb, np.linspace(0.0, 0.4, 9), refine=11, evaluate=evaluate)
+    assert res.theta["cs"] == pytest.approx(0.13, abs=0.3 * u.cs_std) and len(scan.cs) == 20
+    assert res.theta["t0"] == pytest.approx(0.005, abs=0.3 * u.t0_std)
+    # The reference: exp(-NLL) on a dense (C_S, t0) grid, t0 >= 0 as the fit bounds it.
+    import jax
+
+    cs_grid, t0_grid = np.linspace(0.07, 0.19, 61), np.linspace(0.0, 0.02, 201)
+    nll = np.array([jax.vmap(lambda s, c=c: nll_from_histories(
+        pb, jnp.asarray(evaluate(c)[0]), (jnp.asarray(evaluate(c)[1][0]),), s))(
+        jnp.asarray(t0_grid)) for c in cs_grid])  # fmt: skip
+    w = np.exp(-(nll - nll.min()))
+    w /= w.sum()
+    wc, wt = w.sum(1), w.sum(0)
+    sd_c = np.sqrt(np.sum(wc * (cs_grid - np.sum(wc * cs_grid)) ** 2))  # 0.0128
+    sd_t = np.sqrt(np.sum(wt * (t0_grid - np.sum(wt * t0_grid)) ** 2))
+    assert est.cs_std == pytest.approx(sd_c, rel=0.1)
+    assert est.t0_std == pytest.approx(sd_t, rel=0.15)
 
 
 def test_horizon_is_where_the_members_scatter_outgrows_their_mean():
@@ -261,8 +276,8 @@ def test_joint_scan_adds_the_experiments_information_and_keeps_a_t0_each(scene):
     """Two experiments of one C_S, each front linear in C_S, their gate delays 5 and
     2 ms: from a coarse scan and 15 refined points, each fit and the joint one give the
     mean (within 0.1 sigma) and spread (within 15 %) of exp(-NLL) of a dense scan
-    (121 points) of their own profile or of the sum of both, each experiment keeps its own t0, and the joint sigma is below
-    either alone."""
+    (121 points) of their own profile or of the sum of both, each experiment keeps its
+    own t0, and the joint sigma is below either alone."""
     from calibrate.fit import joint_scan_fit
 
     a, ev_a = _linear_problem(scene, lambda c: 12.0 - 20.0 * c, 0.05, 0.005)
