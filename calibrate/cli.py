@@ -30,6 +30,7 @@ from jaxsph.cli import (
     check_plot,
     dt_help,
     model_args,
+    use_every_core,
 )
 from jaxsph.driver import SimulationError
 
@@ -947,6 +948,8 @@ def cmd_profile(a) -> int:
 
 
 def main(argv=None) -> int:
+    if argv is None:  # the command line, not a caller's process: split the members
+        use_every_core()  # over the cores
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     # No subcommand: the options are fit's (bare ``calibrate`` is the default fit).

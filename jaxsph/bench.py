@@ -403,32 +403,48 @@ def ensemble_main(a) -> int:
     precs = _subset("precisions", a.precisions, FULL["precisions"]) or ("float32",)
     mach = machine()
     rows = []
+    cores = os.cpu_count() or 1
     for n in nx:
         for p in precs:
-            print(f"2D nx {n} les {p}: 1 run against {a.members} members, alternating",
-                  flush=True)  # fmt: skip
-            proc = subprocess.run(
-                [sys.executable, "-m", "jaxsph.cli", "bench", "--row",
-                 json.dumps({"kind": "ensemble", "nx": n, "members": a.members,
-                             "precision": p})],
-                capture_output=True, text=True,
-            )  # fmt: skip
-            if proc.returncode != 0:
-                err = (proc.stderr.strip().splitlines() or ["failed"])[-1]
-                print(f"    failed: {err}", flush=True)
-                rows.append({"nx": n, "precision": p, "members": a.members, "error": err})
-            else:
-                row = json.loads(proc.stdout.strip().splitlines()[-1])
+            for devices in sorted({1, cores}):
+                print(f"2D nx {n} les {p}: 1 run against {a.members} members, alternating, "
+                      f"{devices} CPU device(s)", flush=True)  # fmt: skip
+                row = _ensemble_subprocess(n, a.members, p, devices)
                 rows.append(row)
-                print(f"    single {row['single_s']:.2f} s, ensemble {row['ensemble_s']:.2f} s: "
-                      f"{row['single_member_particle_steps_per_s'] / 1e6:.3f} against "
-                      f"{row['ensemble_member_particle_steps_per_s'] / 1e6:.3f} M "
-                      f"member-particle-steps/s, ratio {row['ratio']:.2f}", flush=True)  # fmt: skip
-            if a.json:
-                with open(a.json, "w") as fh:
-                    json.dump({"machine": mach, "command": f"jaxsph bench --members "
-                               f"{a.members}", "rows": rows}, fh, indent=2)  # fmt: skip
+                if "error" in row:
+                    print(f"    failed: {row['error']}", flush=True)
+                else:
+                    print(f"    single {row['single_s']:.2f} s, ensemble {row['ensemble_s']:.2f} "
+                          f"s: {row['single_member_particle_steps_per_s'] / 1e6:.3f} against "
+                          f"{row['ensemble_member_particle_steps_per_s'] / 1e6:.3f} M "
+                          f"member-particle-steps/s, ratio {row['ratio']:.2f}",
+                          flush=True)  # fmt: skip
+                if a.json:
+                    with open(a.json, "w") as fh:
+                        json.dump({"machine": mach, "command": f"jaxsph bench --members "
+                                   f"{a.members}", "rows": rows}, fh, indent=2)  # fmt: skip
     return 0
+
+
+def _ensemble_subprocess(nx: int, members: int, precision: str, devices: int) -> dict:
+    """ensemble_row in its own process, whose CPU platform has ``devices`` devices
+    (XLA_FLAGS; the members split over them where they divide)."""
+    env = dict(os.environ)
+    flags = " ".join(f for f in env.get("XLA_FLAGS", "").split()
+                     if "xla_force_host_platform_device_count" not in f)  # fmt: skip
+    if devices > 1:
+        flags += f" --xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = flags.strip()
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxsph.cli", "bench", "--row",
+         json.dumps({"kind": "ensemble", "nx": nx, "members": members,
+                     "precision": precision})],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        err = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+        return {"nx": nx, "precision": precision, "members": members, "error": err}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def main(a) -> int:

@@ -23,6 +23,18 @@ class UsageError(Exception):
     pass
 
 
+def use_every_core() -> None:
+    """Give XLA's CPU platform one device per core (unless XLA_FLAGS already sets a
+    count), so that the members of an ensemble run side by side on the cores
+    (jaxsph.ensemble.member_mesh); a single run keeps using one device. Only for a
+    command line: it must be set before JAX first creates its CPU backend, and a
+    library must not force it on its importer."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    cores = os.cpu_count() or 1
+    if cores > 1 and "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """--help shows each option's default, except where there is none to show (None,
     a flag that is off) or the help text already says it."""

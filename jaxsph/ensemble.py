@@ -69,12 +69,14 @@ def replicate(
 
 
 def member_mesh(members: int) -> Mesh | None:
-    """A 1D Mesh over the local devices for ``members`` members, or None where there is
-    one device or the members do not split evenly over them (then they run on one)."""
+    """A 1D Mesh over the most local devices (at least 2) that ``members`` members split
+    evenly over, or None where there is one device or no such split (then they run on
+    one)."""
     devices = jax.devices()
-    if len(devices) < 2 or members % len(devices):
+    k = max((k for k in range(2, len(devices) + 1) if members % k == 0), default=0)
+    if k < 2:
         return None
-    return Mesh(np.asarray(devices), (AXIS,))
+    return Mesh(np.asarray(devices[:k]), (AXIS,))
 
 
 def ensemble_rollout(
