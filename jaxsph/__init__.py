@@ -10,8 +10,11 @@ A run in five lines::
     res = jaxsph.simulate(scene, t_end=0.3, save_every=0.02)   # a RunResult
     res.front_t, res.front_x                                   # the surge front (s, m)
     run = jaxsph.read("run.h5")                                # a file of `jaxsph run`
+    scene = jaxsph.load_case("dam_break_2d.toml").scene()      # a case file (TOML)
 """
 
+from jaxsph.casefile import CaseError
+from jaxsph.casefile import load as load_case
 from jaxsph.driver import Restart, RunResult, SimulationError, simulate
 from jaxsph.integrate import advance, pc_step, rollout, stable_dt
 from jaxsph.io import Run, Writer, read
@@ -25,6 +28,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "SCENES",
+    "CaseError",
     "Config",
     "Overflow",
     "Params",
@@ -41,6 +45,7 @@ __all__ = [
     "build_table",
     "dam_break",
     "hydrostatic",
+    "load_case",
     "pc_step",
     "pressure",
     "preset",

@@ -218,6 +218,21 @@ def param_default(name: str) -> float:
     return inspect.signature(make_params).parameters[name].default
 
 
+def _scene_name(s: str) -> str:
+    """argparse type of ``jaxsph run``'s SCENE: a built-in scene or a .toml case file."""
+    from jaxsph.scenes import SCENES
+
+    if s in SCENES or is_case_file(s):
+        return s
+    raise argparse.ArgumentTypeError(
+        f"invalid choice: {s!r} (choose from {', '.join(SCENES)}, or a case file FILE.toml)"
+    )
+
+
+def is_case_file(scene: str | None) -> bool:
+    return scene is not None and scene.lower().endswith(".toml")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from jaxsph.scenes import KOSHIZUKA_L, SCENES
 
@@ -234,9 +249,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "scene",
         nargs="?",
-        choices=SCENES,
+        type=_scene_name,
         metavar="SCENE",
-        help=f"the case to run: {', '.join(SCENES)} ('jaxsph scenes' lists their parameters)",
+        help=f"the case to run: {', '.join(SCENES)}, or a case file FILE.toml (which then "
+        "sets the model, resolution and times; docs/scenes.md); 'jaxsph scenes' lists "
+        "them",
     )
     add_model_args(r, precision="float32")
     g = r.add_mutually_exclusive_group()
@@ -352,6 +369,7 @@ def scene_listing() -> str:
     builder's keyword parameters with their defaults (inspect.signature)."""
     import inspect
 
+    from jaxsph import casefile
     from jaxsph.scenes import SCENES
 
     lines = []
@@ -361,6 +379,10 @@ def scene_listing() -> str:
         params = inspect.signature(build).parameters.values()
         lines.append("    " + ", ".join(f"{q.name}={q.default!r}" for q in params))
     lines.append("Run one with: jaxsph run SCENE --out FILE.h5 (see jaxsph run --help).")
+    lines.append(f"Case files shipped in {casefile.SHIPPED_DIR} (docs/scenes.md):")
+    for name in casefile.shipped():
+        lines.append(f"{name}: {casefile.load(name).description}")
+    lines.append("Run one with: jaxsph run FILE.toml --out FILE.h5 (a shipped one by its name).")
     return "\n".join(lines)
 
 
@@ -369,6 +391,8 @@ def _scene_from_args(a):
     one); prints the resolved settings in one line on stdout."""
     from jaxsph.scenes import KOSHIZUKA_L, SCENES
 
+    if is_case_file(a.scene):
+        return _scene_from_case(a)
     if a.scene not in SCENES:
         raise UsageError(f"unknown scene {a.scene!r}; choose one of {', '.join(SCENES)}")
     if a.walls not in WALLS:
@@ -393,6 +417,35 @@ def _scene_from_args(a):
     check_dt(scene, a.dt)
     if a.dt is not None:
         scene = dataclasses.replace(scene, config=scene.config.replace(dt=a.dt))
+    print(settings_line(scene, t_end=a.t_end, save_every=a.save_every), flush=True)
+    return scene
+
+
+def _scene_from_case(a):
+    """The scene of the case file ``a.scene`` (on --resume: the case text stored in the
+    run's file); the file's times and model fill ``a``. UsageError names an option of
+    the command line that the file sets."""
+    from jaxsph import casefile, io
+
+    if a.resume is None:
+        given = vars(a)
+        defaults = vars(build_parser().parse_args(["run", a.scene]))
+        for k, v in defaults.items():
+            if k not in NOT_STORED and k != "scene" and given[k] != v:
+                opt = "--" + k.replace("_", "-")
+                raise UsageError(
+                    f"{opt}: the case file {a.scene} sets the model, resolution and times; "
+                    "change them in the file"
+                )
+        case = casefile.load(a.scene)
+    else:
+        case = casefile.loads(io.case_text(a.resume), source=a.scene)
+    if case.precision == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    scene = case.scene()
+    a.t_end, a.save_every, a.precision = case.t_end, case.save_every, case.precision
     print(settings_line(scene, t_end=a.t_end, save_every=a.save_every), flush=True)
     return scene
 

@@ -82,7 +82,8 @@ def scene_attrs(scene) -> dict:
 
     c, m = scene.config, scene.meta
     attrs = {k: m[k] for k in ("scene", "model", "H0", "L", "tank_length", "tank_height",
-                                "tank_width", "walls") if k in m}  # fmt: skip
+                                "tank_width", "walls", "case_file", "case_toml")
+             if k in m}  # fmt: skip
     attrs.update({k: getattr(c, k) for k in ("dim", "dx", "h", "dt", "g", "n_fluid", "n_wall",
                                               "c0", "rho0")})  # fmt: skip
     attrs.update(precision=str(np.dtype(scene.dtype)), version=jaxsph.__version__)
@@ -273,19 +274,33 @@ class Writer:
             self.f = None
 
 
+def _root_attr(path: str, name: str):
+    """The root attribute ``name`` of the HDF5 file ``path`` (None where it has none)."""
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            return f.attrs.get(name)
+    except OSError as e:
+        raise ValueError(f"cannot read {path}: {e}") from None
+
+
 def run_args(path: str) -> dict:
     """The command-line options a run was started with (the ``run_args`` attribute).
     Raises ValueError, naming the problem, when ``path`` is not such a file."""
     if not os.path.isfile(path):
         raise ValueError(f"no such file to resume: {path}")
-    try:
-        with h5py.File(path, "r", locking=False) as f:
-            text = f.attrs.get("run_args")
-    except OSError as e:
-        raise ValueError(f"cannot read {path}: {e}") from None
+    text = _root_attr(path, "run_args")
     if text is None:
         raise ValueError(f"{path} does not say how it was run (no run_args attribute)")
     return json.loads(text)
+
+
+def case_text(path: str) -> str:
+    """The case file's text that a run was set up from (the ``case_toml`` attribute).
+    Raises ValueError, naming the problem, when ``path`` holds none."""
+    text = _root_attr(path, "case_toml")
+    if text is None:
+        raise ValueError(f"{path} was not run from a case file (no case_toml attribute)")
+    return _plain(text)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -310,6 +325,12 @@ class Run:
     step: np.ndarray
     front_t: np.ndarray
     front_x: np.ndarray
+
+    @property
+    def case_toml(self) -> str | None:
+        """The full text of the case file the run was set up from (None: a built-in
+        scene run from its options)."""
+        return self.attrs.get("case_toml")
 
     @property
     def n_frames(self) -> int:

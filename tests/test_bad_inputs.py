@@ -16,8 +16,8 @@ import pytest
 from calibrate.cli import main as calibrate_main
 from jaxsph.cli import main as jaxsph_main
 
-# The module, not the function of the same name that jaxsph.scenes exports.
-dam_break_module = importlib.import_module("jaxsph.scenes.dam_break")
+# The module that builds every tank scene (the dam break, the still tank, case files).
+tank_module = importlib.import_module("jaxsph.scenes.tank")
 
 RUN = ["jaxsph", "run", "dam-break"]
 FIT = ["calibrate", "fit"]
@@ -95,7 +95,76 @@ CASES = [
     (["calibrate", "profile", "--plot", "{tmp}/missing/p.png"], "does not exist"),
     (["jaxsph", "bench", "--json", "{tmp}/missing/b.json"], "does not exist"),
     (["jaxsph", "bench", "--plot", "{tmp}/b.txt"], "--plot {tmp}/b.txt must end in"),
+    # Case files (_CASE is the valid one the others change).
+    (RUN[:2] + ["{tmp}/nothere.toml"], "{tmp}/nothere.toml: no such case file"),
+    (RUN[:2] + ["{tmp}/syntax.toml"], "{tmp}/syntax.toml: not valid TOML: "),
+    (RUN[:2] + ["{tmp}/no_t_end.toml"], "{tmp}/no_t_end.toml: time.t_end: is missing"),
+    (RUN[:2] + ["{tmp}/no_fluid.toml"], "fluid: is missing: give at least one [[fluid]]"),
+    (RUN[:2] + ["{tmp}/unknown.toml"], "tank.colour: unknown key; expected dim, length"),
+    (RUN[:2] + ["{tmp}/string.toml"], "tank.length: must be a number, not a string 'long'"),
+    (RUN[:2] + ["{tmp}/nan.toml"], "model.cs: must be a finite number, not nan"),
+    (RUN[:2] + ["{tmp}/dim4.toml"], "tank.dim: must be one of 2, 3, not 4"),
+    (RUN[:2] + ["{tmp}/negative.toml"], "tank.height: must be > 0, not -0.5"),
+    (RUN[:2] + ["{tmp}/particles1.toml"], "resolution.particles: must be at least 2, not 1"),
+    (RUN[:2] + ["{tmp}/dx_and_n.toml"], "resolution: give either dx (m) or particles"),
+    (RUN[:2] + ["{tmp}/model.toml"], "model.name: must be one of 'sph', 'xsph', 'les'"),
+    (RUN[:2] + ["{tmp}/vector.toml"], "fluid[0].size: must have 2 numbers (x, y), not 3"),
+    (RUN[:2] + ["{tmp}/outside.toml"], "fluid[0]: spans x from 0 to 0.7 m, outside the tank"),
+    (RUN[:2] + ["{tmp}/overlap.toml"], "fluid[1]: overlaps fluid[0]"),
+    (RUN[:2] + ["{tmp}/fraction.toml"], "fluid[0].size: 0.15 m along x is 20.55 dx, not a"),
+    (RUN[:2] + ["{tmp}/open.toml"], "tank.faces.left: cannot be 'open' (an open side"),
+    (RUN[:2] + ["{tmp}/width2d.toml"], "tank.width: only a 3D tank (dim = 3) has a width"),
+    (RUN[:2] + ["{tmp}/save.toml"], "time.save_every: 2 s must not exceed time.t_end"),
+    (RUN[:2] + ["{tmp}/shear.toml"], "model.physics.wall_shear: acts on the eddy viscosity"),
+    (RUN[:2] + ["{tmp}/obstacle.toml"], "obstacle: obstacles need the wall treatment of Adami"),
+    (RUN[:2] + ["{tmp}/obstacle_out.toml"], "obstacle[0]: spans y from 0 to 0.7 m, outside"),
+    (RUN[:2] + ["dam_break_2d.toml", "--model", "sph"], "--model: the case file dam_break_2d"),
 ]
+
+_CASE = """[tank]
+dim = 2
+length = 0.584
+height = 0.584
+
+[[fluid]]
+size = [0.146, 0.292]
+
+[model]
+name = "les"
+
+[resolution]
+particles = 20
+
+[time]
+t_end = 1.0
+"""
+#: Bad case files: {name: (the lines of _CASE to change, what replaces them)}.
+_BAD_CASES = {
+    "syntax": ("[tank]", "[tank"),
+    "no_t_end": ("t_end = 1.0", ""),
+    "no_fluid": ("[[fluid]]\nsize = [0.146, 0.292]", ""),
+    "unknown": ("dim = 2", "dim = 2\ncolour = 'blue'"),
+    "string": ("length = 0.584", "length = 'long'"),
+    "nan": ('name = "les"', 'name = "les"\ncs = nan'),
+    "dim4": ("dim = 2", "dim = 4"),
+    "negative": ("height = 0.584", "height = -0.5"),
+    "particles1": ("particles = 20", "particles = 1"),
+    "dx_and_n": ("particles = 20", "particles = 20\ndx = 0.01"),
+    "model": ('name = "les"', 'name = "ke"'),
+    "vector": ("size = [0.146, 0.292]", "size = [0.146, 0.292, 0.1]"),
+    "outside": ("size = [0.146, 0.292]", "size = [0.7, 0.292]"),
+    "overlap": ("[model]", "[[fluid]]\nposition = [0.1, 0.0]\nsize = [0.146, 0.146]\n[model]"),
+    "fraction": (
+        "[[fluid]]\nsize = [0.146, 0.292]",
+        "[case]\nlength_scale = 0.146\n[[fluid]]\nsize = [0.15, 0.292]",
+    ),
+    "open": ("height = 0.584", "height = 0.584\nfaces = { left = 'open' }"),
+    "width2d": ("height = 0.584", "height = 0.584\nwidth = 0.1"),
+    "save": ("t_end = 1.0", "t_end = 1.0\nsave_every = 2.0"),
+    "shear": ('name = "les"', 'name = "sph"\nphysics = { wall_shear = true }'),
+    "obstacle": ("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.05]\n[model]"),
+    "obstacle_out": ("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.7]\n[model]"),
+}
 
 
 def _files(tmp):
@@ -105,6 +174,9 @@ def _files(tmp):
     (tmp / "one.csv").write_text(header + "T,Z\n0.0,1.0\n")
     (tmp / "backwards.csv").write_text(header + "T,Z\n0.0,1.0\n0.5,1.2\n0.4,1.3\n")
     (tmp / "nolength.csv").write_text("T,Z\n0.0,1.0\n0.5,1.2\n1.0,1.5\n")
+    for name, (line, new) in _BAD_CASES.items():
+        assert _CASE.count(line + "\n") == 1, line
+        (tmp / f"{name}.toml").write_text(_CASE.replace(line + "\n", new + "\n"))
 
 
 def _default_output(argv, tmp):
@@ -125,7 +197,7 @@ def test_bad_input_is_one_line_exit_2_and_no_output(argv, needle, tmp_path, caps
     def no_scene(**_):
         raise AssertionError("a scene was built: the input was not refused first")
 
-    monkeypatch.setattr(dam_break_module, "assemble", no_scene)
+    monkeypatch.setattr(tank_module, "assemble", no_scene)
     _files(tmp_path)
     before = set(tmp_path.rglob("*"))
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]

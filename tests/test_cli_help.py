@@ -42,7 +42,8 @@ def test_version_is_the_packaged_version(module, capsys):
 @pytest.mark.parametrize(
     "module,enumerated",
     [
-        (jaxsph_cli, {"scene", "--dim", "--model", "--precision", "--walls"}),
+        # jaxsph run's SCENE is a name or a case file: its help names the scenes.
+        (jaxsph_cli, {"--dim", "--model", "--precision", "--walls"}),
         (calibrate_cli, {"--dim", "--model", "--precision", "--param", "--estimator",
                          "--ad-mode"}),
     ],

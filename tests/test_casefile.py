@@ -1,0 +1,133 @@
+"""Case files: the shipped files build the built-in scenes, particle for particle; a
+run from a file keeps the file's text; `jaxsph scenes` lists the shipped files.
+
+The bad files are in the catalogue of tests/test_bad_inputs.py.
+"""
+
+import numpy as np
+import pytest
+
+import jaxsph
+from jaxsph import casefile
+from jaxsph.cli import main
+from jaxsph.driver import simulate
+from jaxsph.scenes import dam_break, hydrostatic
+
+
+def _same_scene(a, b):
+    """The two scenes have the same particles, masses, walls, Config and Params."""
+    assert a.config == b.config
+    assert a.config.mass == b.config.mass
+    np.testing.assert_array_equal(a.state.position, b.state.position)
+    np.testing.assert_array_equal(a.state.velocity, b.state.velocity)
+    np.testing.assert_array_equal(a.state.density, b.state.density)
+    np.testing.assert_array_equal(a.walls, b.walls)
+    assert a.params.as_dict() == b.params.as_dict()
+    for k in ("scene", "model", "L", "H0", "tank_length", "tank_height", "tank_width", "nx"):
+        assert a.meta[k] == b.meta[k], k
+
+
+def _shipped(name: str, **edits) -> casefile.Case:
+    """A shipped case with lines replaced: edits maps a line's start to its new text."""
+    text = open(casefile.shipped()[name]).read()
+    lines = text.splitlines()
+    for start, new in edits.items():
+        hits = [i for i, line in enumerate(lines) if line.startswith(start)]
+        assert len(hits) == 1, start
+        lines[hits[0]] = new
+    return casefile.loads("\n".join(lines), source=name)
+
+
+@pytest.mark.parametrize(
+    "name,build",
+    [
+        ("dam_break_2d.toml", lambda: dam_break(nx=20)),
+        ("dam_break_3d.toml", lambda: dam_break(dim=3, nx=20)),
+        ("hydrostatic_2d.toml", lambda: hydrostatic(nx=20)),
+    ],
+)
+def test_shipped_file_builds_the_builtin_scene(name, build):
+    case = casefile.load(name)
+    scene = case.scene()
+    _same_scene(scene, build())
+    assert scene.meta["case_toml"] == open(casefile.shipped()[name]).read()
+
+
+def test_dam_break_file_runs_the_same_front():
+    case = _shipped("dam_break_2d.toml", **{"particles =": "particles = 6"})
+    a = simulate(case.scene(), t_end=0.04, save_every=0.02)
+    b = simulate(dam_break(nx=6), t_end=0.04, save_every=0.02)
+    np.testing.assert_array_equal(a.front_t, b.front_t)
+    np.testing.assert_array_equal(a.front_x, b.front_x)
+    assert a.front_x[-1] > a.front_x[0]  # the column has started to collapse
+
+
+def test_two_blocks_start_hydrostatic_under_their_own_surfaces():
+    """A column and a shallower layer downstream: each block's pressure is
+    rho0 g (its top - y), not the deeper block's."""
+    text = open(casefile.shipped()["dam_break_2d.toml"]).read()
+    text = text.replace("particles = 20", "particles = 6") + (
+        "\n[[fluid]]\nposition = [0.292, 0.0]\nsize = [0.292, 0.073]\n"
+    )
+    scene = casefile.loads(text, source="two.toml").scene()
+    x = np.asarray(scene.state.position)
+    p = np.asarray(jaxsph.pressure(scene.config, scene.state.density))
+    column, layer = x[:, 0] < 0.146, x[:, 0] > 0.292
+    assert column.sum() == 6 * 12 and layer.sum() == 12 * 3
+    rho_g = 1000.0 * 9.81
+    np.testing.assert_allclose(p[column], rho_g * (0.292 - x[column, 1]), rtol=2e-3)
+    np.testing.assert_allclose(p[layer], rho_g * (0.073 - x[layer, 1]), rtol=2e-3)
+
+
+def test_slip_face_has_no_wall_particles():
+    case = _shipped(
+        "hydrostatic_2d.toml", **{"height =": 'height = 0.584\nfaces = { right = "slip" }'}
+    )
+    scene = case.scene()
+    walls = np.asarray(scene.walls)
+    behind = walls[:, 0] > 0.292
+    assert behind.any() and walls[behind, 1].max() < 0.0  # the bed's end, no wall above it
+    assert (0, 0.292, -1) in scene.config.planes and (0, 0.292, -1) not in scene.config.no_slip
+
+
+def test_run_from_a_case_file_stores_its_text(tmp_path, capsys):
+    src = open(casefile.shipped()["dam_break_2d.toml"]).read()
+    src = src.replace("particles = 20", "particles = 6").replace("t_end = 1.0", "t_end = 0.02")
+    case = tmp_path / "case.toml"
+    case.write_text(src)
+    out = tmp_path / "run.h5"
+    assert main(["run", str(case), "--out", str(out), "--no-progress"]) == 0
+    assert "scene dam-break" in capsys.readouterr().out
+    run = jaxsph.read(str(out))
+    assert run.case_toml == src
+    assert run.attrs["t_end"] == pytest.approx(0.02) and run.n_frames == 2
+    # A resumed run is set up from the stored text, not from the file (gone now).
+    case.unlink()
+    assert main(["run", "--resume", str(out), "--no-progress"]) == 0
+    assert jaxsph.read(str(out)).n_frames == 2
+
+
+def test_command_line_options_the_file_sets_are_refused(tmp_path, capsys):
+    out = tmp_path / "run.h5"
+    assert main(["run", "dam_break_2d.toml", "--nx", "6", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--nx: the case file dam_break_2d.toml sets" in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_dt_above_the_limit_is_refused(capsys, tmp_path):
+    src = open(casefile.shipped()["dam_break_2d.toml"]).read()
+    case = tmp_path / "case.toml"
+    case.write_text(src.replace("particles = 20", "particles = 6") + "dt = 0.01\n")
+    out = tmp_path / "run.h5"
+    assert main(["run", str(case), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "time.dt: 0.01 s is above the stability limit" in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_scenes_lists_the_shipped_files(capsys):
+    assert main(["scenes"]) == 0
+    text = capsys.readouterr().out
+    for name in ("dam_break_2d.toml", "dam_break_3d.toml", "hydrostatic_2d.toml"):
+        assert f"{name}: " in text
