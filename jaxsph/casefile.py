@@ -189,7 +189,8 @@ class Case:
     tank: (length, height, width) (width 0 in 2D); faces: each face's kind
     (scenes.tank.FACES); blocks: the water (scenes.tank.Block); model: 'sph', 'xsph'
     or 'les'; params: Params overrides; physics: Physics overrides; c0: speed of sound
-    (None: the scene's default); dt: None for the scene's default.
+    (None: the scene's default); dt: None for the scene's default; gauges:
+    jaxsph.gauges' Pressure, Height and Front.
     """
 
     source: str
@@ -211,6 +212,7 @@ class Case:
     dt: float | None
     t_end: float
     save_every: float
+    gauges: tuple = ()
 
     def fail(self, key: str, problem: str):
         raise CaseError(f"{self.source}: {key}: {problem}")
@@ -233,7 +235,10 @@ class Case:
         limit = min(stable_dt(scene.config, scene.params))
         if self.dt is not None and self.dt > limit:
             self.fail("time.dt", f"{self.dt:g} s is above the stability limit {limit:.3g} s")
-        return scene
+        try:
+            return scene.with_gauges(*self.gauges)
+        except ValueError as e:
+            self.fail("gauges", str(e))
 
 
 def load(path: str) -> Case:
@@ -327,13 +332,15 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     if save_every > t_end:
         time.fail(f"{save_every:g} s must not exceed time.t_end = {t_end:g} s", "save_every")
     time.done(("t_end", "dt", "save_every"))
-    top.done(("case", "tank", "fluid", "obstacle", "model", "resolution", "time"))
+    n_fluid = sum(math.prod(b.counts(dx)) for b in blocks)
+    gauges = _gauges(top, dim=dim, extent=extent, n_fluid=n_fluid)
+    top.done(("case", "tank", "fluid", "obstacle", "model", "resolution", "time", "gauges"))
     return Case(
         source=source, text=text, name=name, description=description, dim=dim,
         tank=(length, height, width), faces=faces, blocks=tuple(blocks),
         length_scale=length_scale, model=model, stabilise=stabilise, precision=precision,
         params=params, physics=physics, c0=c0, dx=dx, dt=dt, t_end=t_end,
-        save_every=save_every,
+        save_every=save_every, gauges=gauges,
     )  # fmt: skip
 
 
@@ -421,6 +428,45 @@ def _no_overlap(source: str, blocks) -> None:
             pairs = zip(a.lo, a.size, b.lo, b.size, strict=True)
             if all(min(p + s, q + t) - max(p, q) > 1e-9 for p, s, q, t in pairs):
                 raise CaseError(f"{source}: fluid[{i}]: overlaps fluid[{j}]")
+
+
+def _gauges(top: _Table, *, dim: int, extent, n_fluid: int) -> tuple:
+    """The [gauges] table: {name: {kind, ...}} in the order of the file."""
+    from jaxsph.gauges import KINDS, Front, Height, Pressure
+    from jaxsph.observables import FRONTS
+
+    table = top.sub("gauges")
+    gauges = []
+    for name in list(table.items):
+        if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+            table.fail("a gauge's name is letters, digits, '_' and '-'", repr(name))
+        g = table.sub(name, required=True)
+        kind = g.take("kind", _choice(KINDS), required=True)
+        if kind == "front":
+            axes = ("x", "y", "z")[:dim]
+            axis = axes.index(g.take("axis", _choice(axes), "x"))
+            direction = g.take("direction", _integer(choices=(1, -1)), 1)
+            definition = g.take("definition", _choice(FRONTS), "soft")
+            tau_dx = g.take("tau_dx", _number(strict=False), 0.5)
+            count = g.take("count", _integer(minimum=1), 0)
+            if definition == "quantile" and not 1 <= count <= n_fluid:
+                g.fail(f"a quantile front needs 1 <= count <= {n_fluid} (the particles)", "count")
+            g.done(("kind", "axis", "direction", "definition", "tau_dx", "count"))
+            gauges.append(Front(name=name, axis=axis, direction=direction,
+                                definition=definition, tau_dx=tau_dx, count=count))  # fmt: skip
+            continue
+        position = g.take("position", _vector(dim), required=True)
+        for a, (v, hi) in enumerate(zip(position, extent, strict=True)):
+            if not 0.0 <= v <= hi:
+                g.fail(f"{'xyz'[a]} = {v:g} m is outside the tank (0 to {hi:g} m)", "position")
+        if kind == "pressure":
+            g.done(("kind", "position"))
+            gauges.append(Pressure(name=name, position=position))
+            continue
+        top_y = g.take("top", _number(minimum=position[1]), extent[1])
+        g.done(("kind", "position", "top"))
+        gauges.append(Height(name=name, position=position, top=top_y))
+    return tuple(gauges)
 
 
 def _model(t: _Table):

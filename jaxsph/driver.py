@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import integrate
+from jaxsph import gauges, integrate
 from jaxsph.neighbors import Overflow
 from jaxsph.physics import pressure
 from jaxsph.scenes.base import Scene
@@ -41,8 +41,22 @@ def hard_front(config: Config, state: State):
     return jnp.max(state.position[:, 0]) + 0.5 * config.dx
 
 
-def _observe(config: Config, state: State):
-    return hard_front(config, state), jnp.max(jnp.linalg.norm(state.velocity, axis=-1))
+class _Observe:
+    """observe(config, state) for integrate.advance: the front, the largest speed and
+    the gauges' values (G,); hashable, so it is a static argument."""
+
+    def __init__(self, gauges: tuple):
+        self.gauges = tuple(gauges)
+
+    def __call__(self, config: Config, state: State):
+        vmax = jnp.max(jnp.linalg.norm(state.velocity, axis=-1))
+        return hard_front(config, state), vmax, gauges.evaluate(self.gauges, config, state)
+
+    def __hash__(self):
+        return hash(("observe", self.gauges))
+
+    def __eq__(self, other):
+        return isinstance(other, _Observe) and other.gauges == self.gauges
 
 
 @dataclasses.dataclass
@@ -63,6 +77,8 @@ class RunResult:
     #: viscous); above 1 the step broke that limit.
     dt_ratios: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     first_step: int = 0  # the step it started from (> 0 for a resumed run)
+    #: each gauge's values (scene.gauges) at the times front_t: {name: (M,) array}
+    gauges: dict = dataclasses.field(default_factory=dict)
 
     @property
     def particle_steps_per_s(self) -> float:
@@ -177,7 +193,7 @@ class Restart:
     state: fluid State at that step (full precision); config: the scene's Config with
     the capacities and rebuild interval grown so far; dt_ratios: the largest dt / limit
     so far, (3,) in integrate.LIMITS order; front_t, front_x: the front history so far
-    (s, m), ending at this step.
+    (s, m), ending at this step; gauges: the gauges' values at front_t, (M, G).
     """
 
     state: State
@@ -186,6 +202,7 @@ class Restart:
     dt_ratios: np.ndarray
     front_t: np.ndarray
     front_x: np.ndarray
+    gauges: np.ndarray | None = None
 
 
 def chunking(config: Config, save_every: float) -> tuple[int, int]:
@@ -219,7 +236,8 @@ def simulate(
 ) -> RunResult:
     """Run ``scene`` to ``t_end`` (rounded up to whole chunks of ``save_every``).
 
-    writer: an io.Writer that receives the front and a frame every ``save_every``;
+    writer: an io.Writer that receives the front and the gauges (scene.gauges, at the
+    front's times: RunResult.gauges) after every chunk and a frame every ``save_every``;
     keep_frames: also keep those frames in memory (RunResult.frames: dicts of t and
     fluid position, velocity, density as numpy arrays), for notebooks.
     start: go on from a Restart (a frame of an earlier run of the same scene with the
@@ -278,6 +296,7 @@ def simulate(
         )
 
     compiled: dict = {}
+    observe = _Observe(scene.gauges)
 
     def runner(cfg: Config, every_step: bool):
         margin = math.inf if every_step else integrate.REBUILD_MARGIN
@@ -286,7 +305,7 @@ def simulate(
             t0 = time.perf_counter()
             fn = jax.jit(integrate.advance, static_argnames=("config", "n_obs", "obs_every",
                                                              "observe", "margin"))  # fmt: skip
-            kw = dict(n_obs=n_obs, obs_every=every, observe=_observe, margin=margin)
+            kw = dict(n_obs=n_obs, obs_every=every, observe=observe, margin=margin)
             compiled[key] = fn.lower(cfg, scene.params, state, scene.walls, **kw).compile()
             timing["compile"] += time.perf_counter() - t0
         return compiled[key]
@@ -297,8 +316,9 @@ def simulate(
         worst = np.zeros(len(integrate.LIMITS))
         state, step = scene.state, 0
         front_t, front_x = [np.zeros(1)], [np.asarray([float(hard_front(config, state))])]
+        gauge_v = [np.asarray(gauges.evaluate(scene.gauges, config, state), float)[None]]
         if writer is not None:
-            writer.add_front(front_t[0], front_x[0])
+            writer.add_front(front_t[0], front_x[0], gauge_v[0])
         frame(state, 0)
     else:
         if start.step % chunk_steps:
@@ -309,6 +329,8 @@ def simulate(
         config, state, step = start.config, start.state, start.step
         worst = np.asarray(start.dt_ratios, float)
         front_t, front_x = [np.asarray(start.front_t)], [np.asarray(start.front_x, float)]
+        n_g = len(scene.gauges)
+        gauge_v = [np.zeros((0, n_g)) if start.gauges is None else np.asarray(start.gauges)]
     first_step = step
     todo = max(0, n_chunks - step // chunk_steps)
     bar = _progress(todo * chunk_steps) if progress else None
@@ -318,7 +340,7 @@ def simulate(
             while True:
                 fn = runner(config, every_step)
                 t0 = time.perf_counter()
-                new, (fx, vmax), flags, n_builds, ratios = fn(scene.params, state, scene.walls)
+                new, (fx, vmax, gv), flags, n_builds, ratios = fn(scene.params, state, scene.walls)
                 fx, ratios = np.asarray(fx), np.asarray(ratios, float)
                 timing["run"] += time.perf_counter() - t0
                 flags, builds = Overflow(int(flags)), builds + int(n_builds)
@@ -354,8 +376,9 @@ def simulate(
             state = new
             front_t.append(t_obs)
             front_x.append(fx.astype(float))
+            gauge_v.append(np.asarray(gv, float))
             if writer is not None:
-                writer.add_front(t_obs, fx)
+                writer.add_front(t_obs, fx, gauge_v[-1])
             frame(state, step)
             if bar is not None:
                 bar.update(chunk_steps)
@@ -370,6 +393,7 @@ def simulate(
         state=state,
         front_t=np.concatenate(front_t),
         front_x=np.concatenate(front_x),
+        gauges=dict(zip((g.name for g in scene.gauges), np.concatenate(gauge_v).T, strict=True)),
         n_steps=step,
         t_end=step * config.dt,
         compile_s=timing["compile"],

@@ -111,6 +111,13 @@ class Writer:
         mk = self.f.create_dataset
         mk("front/t", (0,), maxshape=(None,), dtype="f8", chunks=(1024,))
         mk("front/x", (0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+        self.gauge_names = [g.name for g in scene.gauges]
+        for g in scene.gauges:
+            for k in ("t", "value"):
+                mk(f"gauges/{g.name}/{k}", (0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+            group = self.f[f"gauges/{g.name}"]
+            group.attrs.update(kind=g.kind, position=np.asarray(g.position, float))
+            group.attrs.update({k: v for k, v in g.attrs().items() if v is not None})
         mk("frames/t", (0,), maxshape=(None,), dtype="f8", chunks=(64,))
         mk("frames/step", (0,), maxshape=(None,), dtype="i8", chunks=(64,))
         ncol = len(_config_row(c))
@@ -140,6 +147,7 @@ class Writer:
         self = cls.__new__(cls)
         c = scene.config
         self.path, self.dim = path, c.dim
+        self.gauge_names = [g.name for g in scene.gauges]
         try:
             self.f = h5py.File(path, "r+")
         except OSError as e:
@@ -148,6 +156,9 @@ class Writer:
         if "frames/step" not in f or "frames/config" not in f:
             self.close()
             raise ValueError(f"{path} holds no restart data (not written by jaxsph run)")
+        if sorted(f.get("gauges", {})) != sorted(self.gauge_names):
+            self.close()
+            raise ValueError(f"{path} does not record the gauges of this scene")
         pos = f["frames/position"]
         if pos.shape[1:] != (c.n_fluid + c.n_wall, c.dim) or pos.dtype != np.dtype(scene.dtype):
             self.close()
@@ -178,11 +189,15 @@ class Writer:
             dt_ratios=f["frames/dt_ratios"][n - 1],
             front_t=f["front/t"][:],
             front_x=f["front/x"][:],
+            gauges=np.stack([f[f"gauges/{g}/value"][:] for g in self.gauge_names], axis=1)
+            if self.gauge_names
+            else None,
         )
         return self, restart
 
     def _cut_front(self, n: int) -> None:
-        for k in ("front/t", "front/x"):
+        series = [f"gauges/{g}/{k}" for g in self.gauge_names for k in ("t", "value")]
+        for k in ("front/t", "front/x", *series):
             self.f[k].resize(min(n, self.f[k].shape[0]), axis=0)
 
     def set_attrs(self, **attrs) -> None:
@@ -197,9 +212,14 @@ class Writer:
         ds.resize(n0 + values.shape[0], axis=0)
         ds[n0:] = values
 
-    def add_front(self, t, x) -> None:
+    def add_front(self, t, x, gauges=None) -> None:
+        """Append front samples: times t (M,) s, fronts x (M,) m and, where the scene
+        has gauges, their values (M, G) in the order of scene.gauges."""
         self._append(self.f["front/t"], t)
         self._append(self.f["front/x"], x)
+        for i, name in enumerate(self.gauge_names):
+            self._append(self.f[f"gauges/{name}/t"], t)
+            self._append(self.f[f"gauges/{name}/value"], np.asarray(gauges)[:, i])
         self.f.flush()
 
     def add_frame(
@@ -325,6 +345,7 @@ class Run:
     step: np.ndarray
     front_t: np.ndarray
     front_x: np.ndarray
+    gauges: dict = dataclasses.field(default_factory=dict)
 
     @property
     def case_toml(self) -> str | None:
@@ -352,6 +373,28 @@ class Run:
         return int(np.argmin(np.abs(self.t - t)))
 
 
+@dataclasses.dataclass(frozen=True)
+class Gauge:
+    """A gauge's series read back (Run.gauges): its kind ('pressure', 'height' or
+    'front'), position (d,) m (a front: the unit vector it runs along), times t (M,) s
+    and values (M,) in Pa or m; attrs: all its attributes."""
+
+    kind: str
+    position: np.ndarray
+    t: np.ndarray
+    value: np.ndarray
+    attrs: dict
+
+    @classmethod
+    def read(cls, group, *, t_last: float, dt: float) -> Gauge:
+        """The series in an HDF5 group, up to the last complete frame at t_last (s)."""
+        t = group["t"][:]
+        keep = t <= t_last + 0.5 * dt
+        attrs = {k: _plain(v) for k, v in group.attrs.items()}
+        return cls(kind=attrs["kind"], position=np.asarray(attrs["position"]), t=t[keep],
+                   value=group["value"][:][keep], attrs=attrs)  # fmt: skip
+
+
 def _plain(v):
     if isinstance(v, bytes):
         return v.decode()
@@ -376,7 +419,8 @@ def read(path: str) -> Run:
         n = len(t)
         arrays = {k: f[f"frames/{k}"][:n] for k in (*FRAME_ARRAYS, "step") if f"frames/{k}" in f}
         front_t = f["front/t"][:]
-        keep = front_t <= (t[-1] if n else -np.inf) + 0.5 * float(f.attrs.get("dt", 0.0))
+        dt = float(f.attrs.get("dt", 0.0))
+        keep = front_t <= (t[-1] if n else -np.inf) + 0.5 * dt
         return Run(
             path=path,
             attrs={k: _plain(v) for k, v in f.attrs.items()},
@@ -387,5 +431,9 @@ def read(path: str) -> Run:
             else np.round(t / float(f.attrs["dt"])).astype(np.int64),
             front_t=front_t[keep],
             front_x=f["front/x"][:][keep],
+            gauges={
+                name: Gauge.read(g, t_last=t[-1] if n else -np.inf, dt=dt)
+                for name, g in f.get("gauges", {}).items()
+            },  # fmt: skip
             **arrays,
         )

@@ -17,3 +17,18 @@ def run_on_two_host_devices(script: str) -> None:
                          env=env, timeout=600)  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().endswith("ok")
+
+
+def run_shipped_case(tmp_path, name: str, *, particles: int, t_end: float):
+    """Run a shipped case file at ``particles`` across its length and to ``t_end`` with
+    ``jaxsph run``, from a copy in tmp_path: returns (copy's path, output path, text)."""
+    from jaxsph import casefile
+    from jaxsph.cli import main
+
+    text = open(casefile.shipped()[name]).read()
+    text = text.replace("particles = 20", f"particles = {particles}")
+    text = text.replace("t_end = 1.0", f"t_end = {t_end}")
+    case, out = tmp_path / name, tmp_path / "run.h5"
+    case.write_text(text)
+    assert main(["run", str(case), "--out", str(out), "--no-progress"]) == 0
+    return case, out, text

@@ -119,6 +119,10 @@ CASES = [
     (RUN[:2] + ["{tmp}/obstacle.toml"], "obstacle: obstacles need the wall treatment of Adami"),
     (RUN[:2] + ["{tmp}/obstacle_out.toml"], "obstacle[0]: spans y from 0 to 0.7 m, outside"),
     (RUN[:2] + ["dam_break_2d.toml", "--model", "sph"], "--model: the case file dam_break_2d"),
+    (RUN[:2] + ["{tmp}/gauge_kind.toml"], "gauges.p1.kind: must be one of 'pressure', 'height'"),
+    (RUN[:2] + ["{tmp}/gauge_out.toml"], "gauges.p1.position: x = 0.9 m is outside the tank"),
+    (RUN[:2] + ["{tmp}/gauge_count.toml"], "gauges.f.count: a quantile front needs 1 <= count"),
+    (RUN[:2] + ["{tmp}/gauge_axis.toml"], "gauges.f.axis: must be one of 'x', 'y', not 'z'"),
 ]
 
 _CASE = """[tank]
@@ -163,6 +167,16 @@ _BAD_CASES = {
     "save": ("t_end = 1.0", "t_end = 1.0\nsave_every = 2.0"),
     "shear": ('name = "les"', 'name = "sph"\nphysics = { wall_shear = true }'),
     "obstacle": ("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.05]\n[model]"),
+    "gauge_kind": ("t_end = 1.0", "t_end = 1.0\n[gauges.p1]\nkind = 'speed'"),
+    "gauge_out": (
+        "t_end = 1.0",
+        "t_end = 1.0\n[gauges.p1]\nkind = 'pressure'\nposition = [0.9, 0.1]",
+    ),
+    "gauge_count": (
+        "t_end = 1.0",
+        "t_end = 1.0\n[gauges.f]\nkind = 'front'\ndefinition = 'quantile'",
+    ),
+    "gauge_axis": ("t_end = 1.0", "t_end = 1.0\n[gauges.f]\nkind = 'front'\naxis = 'z'"),
     "obstacle_out": ("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.7]\n[model]"),
 }
 

@@ -6,6 +6,7 @@ The bad files are in the catalogue of tests/test_bad_inputs.py.
 
 import numpy as np
 import pytest
+from conftest import run_shipped_case
 
 import jaxsph
 from jaxsph import casefile
@@ -91,12 +92,7 @@ def test_slip_face_has_no_wall_particles():
 
 
 def test_run_from_a_case_file_stores_its_text(tmp_path, capsys):
-    src = open(casefile.shipped()["dam_break_2d.toml"]).read()
-    src = src.replace("particles = 20", "particles = 6").replace("t_end = 1.0", "t_end = 0.02")
-    case = tmp_path / "case.toml"
-    case.write_text(src)
-    out = tmp_path / "run.h5"
-    assert main(["run", str(case), "--out", str(out), "--no-progress"]) == 0
+    case, out, src = run_shipped_case(tmp_path, "dam_break_2d.toml", particles=6, t_end=0.02)
     assert "scene dam-break" in capsys.readouterr().out
     run = jaxsph.read(str(out))
     assert run.case_toml == src

@@ -41,6 +41,7 @@ class Scene:
 
     config: static Config; params: Params; state: initial State; walls: (Nw, d) array.
     meta: host-side facts for output (name, L, H0, tank size, ...), plain Python values.
+    gauges: what a run records besides the front and the frames (jaxsph.gauges).
     """
 
     config: Config
@@ -48,9 +49,17 @@ class Scene:
     state: State
     walls: jax.Array
     meta: dict
+    gauges: tuple = ()
 
     def with_params(self, **kw) -> Scene:
         return dataclasses.replace(self, params=self.params.replace(**kw))
+
+    def with_gauges(self, *gauges) -> Scene:
+        """The scene recording these gauges (jaxsph.gauges.Pressure, Height, Front)
+        instead of its own; ValueError names a gauge that does not fit the scene."""
+        from jaxsph.gauges import check
+
+        return dataclasses.replace(self, gauges=check(gauges, self))
 
     @property
     def dtype(self):
