@@ -4,8 +4,11 @@ Layout (also in docs/output.md):
 
     /                 attributes: scene, model, dim, dx, h, dt, t_end, g, H0, L, tank size,
                       every Params value, n_fluid, n_wall, n_steps, compile_s, run_s,
-                      version, precision, and run_args (JSON: the command's options)
+                      version, precision, run_args (JSON: the command's options), and
+                      for a run from a case file case_toml (its text) and case_file
     /front/t, /front/x          surge-front history (s, m from the inner face of the left wall)
+    /gauges/NAME/t, value       each gauge's series at the front's times (s; Pa or m),
+                                attributes kind and position (jaxsph.gauges)
     /frames/t                   (F,) s
     /frames/position, velocity  (F, N, d) m, m/s, in the run's precision (f4 or f8)
     /frames/density, pressure   (F, N) kg/m^3, Pa, in the run's precision
@@ -331,7 +334,8 @@ class Run:
     attrs: the file's attributes (scene, model, dim, dx, dt, params, ...), plain Python
     values; t: (F,) s; position, velocity: (F, N, d) m, m/s; density, pressure:
     (F, N) kg/m^3, Pa; kind: (N,) 0 fluid, 1 wall; step: (F,) steps taken;
-    front_t, front_x: the surge-front history (s, m from the left wall's inner face).
+    front_t, front_x: the surge-front history (s, m from the left wall's inner face);
+    gauges: {name: Gauge}, the gauges' series.
     """
 
     path: str

@@ -4,12 +4,14 @@ run from a file keeps the file's text; `jaxsph scenes` lists the shipped files.
 The bad files are in the catalogue of tests/test_bad_inputs.py.
 """
 
+import pathlib
+
 import numpy as np
 import pytest
 from conftest import run_shipped_case
 
 import jaxsph
-from jaxsph import casefile
+from jaxsph import casefile, gauges
 from jaxsph.cli import main
 from jaxsph.driver import simulate
 from jaxsph.scenes import dam_break, hydrostatic
@@ -127,3 +129,23 @@ def test_scenes_lists_the_shipped_files(capsys):
     text = capsys.readouterr().out
     for name in ("dam_break_2d.toml", "dam_break_3d.toml", "hydrostatic_2d.toml"):
         assert f"{name}: " in text
+
+
+def test_docs_worked_example_is_the_shipped_file():
+    docs = (pathlib.Path(__file__).parents[1] / "docs" / "scenes.md").read_text()
+    block = docs.split("```toml\n", 1)[1].split("```", 1)[0]
+    assert block == open(casefile.shipped()["martin_moyce_square_2d.toml"]).read()
+
+
+def test_square_column_file_starts_as_described():
+    case = _shipped("martin_moyce_square_2d.toml", **{"particles =": "particles = 6"})
+    scene = case.scene()
+    a, dx = 0.05715, scene.config.dx
+    assert scene.config.n_fluid == 36 and dx == pytest.approx(a / 6)
+    assert scene.meta["tank_length"] == pytest.approx(8 * a)
+    v = dict(zip([g.name for g in scene.gauges],
+                 np.asarray(gauges.evaluate(scene.gauges, scene.config, scene.state)),
+                 strict=True))  # fmt: skip
+    assert abs(v["column"] - a) < 0.2 * dx  # the column's height at the left wall
+    assert v["toe"] == 0.0  # dry until the surge arrives
+    assert a - 0.2 * dx < v["front"] < a

@@ -97,7 +97,7 @@ def test_gauges_are_checked_against_the_scene():
 
 def test_run_writes_each_gauge_series(tmp_path, capsys):
     _, out, _ = run_shipped_case(tmp_path, "hydrostatic_2d.toml", particles=6, t_end=0.04)
-    capsys.readouterr()
+    assert "gauges at t 0.04 s: bed " in capsys.readouterr().out
     with h5py.File(out) as f:
         front_t = f["front/t"][:]
         assert sorted(f["gauges"]) == ["bed", "depth", "middle", "wall"]
