@@ -105,15 +105,15 @@ def extend(config: Config, state: State, walls, ghosts):
     rho = [state.density, jnp.full(walls.shape[0], config.rho0, state.density.dtype)]
     for image, (a, b) in zip(config.images, _slices(config), strict=True):
         idx = ghosts[a:b]
-        p, u, r = ghosts_of(config, image, state.position[idx], state.velocity[idx],
-                            state.density[idx])  # fmt: skip
+        p, u, r = ghosts_of(config, image, position=state.position[idx],
+                            velocity=state.velocity[idx], density=state.density[idx])  # fmt: skip
         pos.append(p)
         vel.append(u)
         rho.append(r)
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
 
 
-def ghosts_of(config: Config, image, position, velocity, density):
+def ghosts_of(config: Config, image, *, position, velocity, density):
     """The ghosts through ``image`` of fluid particles (n, d), (n, d), (n,): their
     positions and velocities (``mirror``) and densities, whose pressure across a face
     normal to gravity is the parent's plus rho0 g (y_parent - y_ghost)."""

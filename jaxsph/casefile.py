@@ -70,7 +70,7 @@ class _Table:
         where = self.key if name is None else self.path(name)
         raise CaseError(f"{self.source}: {where}: {problem}")
 
-    def take(self, name: str, check, default=None, *, required: bool = False):
+    def take(self, name: str, check, *, default=None, required: bool = False):
         if name not in self.items:
             if required:
                 self.fail("is missing", name)
@@ -264,8 +264,8 @@ def loads(text: str, *, source: str = "<case>") -> Case:
         raise CaseError(f"{source}: not valid TOML: {e}") from None
     top = _Table(source, "", data)
     case = top.sub("case")
-    name = case.take("name", _scene_name, os.path.splitext(os.path.basename(source))[0])
-    description = case.take("description", _string, "")
+    name = case.take("name", _scene_name, default=os.path.splitext(os.path.basename(source))[0])
+    description = case.take("description", _string, default="")
     tank = top.sub("tank", required=True)
     dim = tank.take("dim", _integer(choices=(2, 3)), required=True)
     length = tank.take("length", _number(), required=True)
@@ -278,9 +278,9 @@ def loads(text: str, *, source: str = "<case>") -> Case:
             tank.fail("only a 3D tank (dim = 3) has a width", "width")
     faces = _faces(tank.sub("faces"), dim)
     tank.done(("dim", "length", "height", "width", "faces"))
-    boxes = _boxes(top, "fluid", dim, required=True)
-    obstacles = _boxes(top, "obstacle", dim)
-    length_scale = case.take("length_scale", _number(), boxes[0].size[0])
+    boxes = _boxes(top, "fluid", dim=dim, required=True)
+    obstacles = _boxes(top, "obstacle", dim=dim)
+    length_scale = case.take("length_scale", _number(), default=boxes[0].size[0])
     case.done(("name", "description", "length_scale"))
 
     res = top.sub("resolution", required=True)
@@ -289,7 +289,7 @@ def loads(text: str, *, source: str = "<case>") -> Case:
         named["tank.width"] = width
     dx = res.take("dx", _number())
     particles = res.take("particles", _integer(minimum=2))
-    across = res.take("across", _choice(tuple(named)), "length_scale")
+    across = res.take("across", _choice(tuple(named)), default="length_scale")
     if (dx is None) == (particles is None):
         res.fail("give either dx (m) or particles (across a named length), not "
                  + ("both" if dx is not None else "neither"))  # fmt: skip
@@ -304,7 +304,7 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     for i, b in enumerate(boxes):
         key = f"fluid[{i}]"
         size = tuple(snap(s) for s in b.size)
-        _inside(source, key, Box(b.lo, size), extent)
+        _inside(source, key, box=Box(b.lo, size), extent=extent)
         for a, s in enumerate(size):
             n = s / dx
             if abs(n - round(n)) > SNAP_DX * max(1.0, n) or round(n) < 1:
@@ -316,7 +316,7 @@ def loads(text: str, *, source: str = "<case>") -> Case:
         blocks.append(Block(lo=tuple(snap(v) for v in b.lo), size=size))
     _no_overlap(source, blocks)
     for i, b in enumerate(obstacles):
-        _inside(source, f"obstacle[{i}]", b, extent)
+        _inside(source, f"obstacle[{i}]", box=b, extent=extent)
     if obstacles:
         raise CaseError(
             f"{source}: obstacle: obstacles need the wall treatment of Adami, Hu & Adams "
@@ -328,7 +328,7 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     time = top.sub("time", required=True)
     t_end = time.take("t_end", _number(), required=True)
     dt = time.take("dt", _number())
-    save_every = time.take("save_every", _number(), DEFAULT_SAVE_EVERY)
+    save_every = time.take("save_every", _number(), default=DEFAULT_SAVE_EVERY)
     if save_every > t_end:
         time.fail(f"{save_every:g} s must not exceed time.t_end = {t_end:g} s", "save_every")
     time.done(("t_end", "dt", "save_every"))
@@ -363,7 +363,7 @@ def _faces(t: _Table, dim: int) -> dict:
     names = tuple(FACES) if dim == 3 else FACES_2D
     kinds = {}
     for face in names:
-        kinds[face] = t.take(face, _face_kind(face), FACES[face][0])
+        kinds[face] = t.take(face, _face_kind(face), default=FACES[face][0])
     for face in t.items:
         if face in FACES:
             t.fail("only a 3D tank (dim = 3) has front and back faces", face)
@@ -392,7 +392,7 @@ def _face_kind(face: str):
     return check
 
 
-def _boxes(top: _Table, name: str, dim: int, *, required: bool = False) -> list[Box]:
+def _boxes(top: _Table, name: str, *, dim: int, required: bool = False) -> list[Box]:
     items = top.items.pop(name, None)
     if items is None:
         if required:
@@ -403,14 +403,14 @@ def _boxes(top: _Table, name: str, dim: int, *, required: bool = False) -> list[
     boxes = []
     for i, item in enumerate(items):
         t = _Table(top.source, f"{name}[{i}]", item)
-        lo = t.take("position", _vector(dim), (0.0,) * dim)
+        lo = t.take("position", _vector(dim), default=(0.0,) * dim)
         size = t.take("size", _vector(dim, positive=True), required=True)
         t.done(("position", "size"))
         boxes.append(Box(lo, size))
     return boxes
 
 
-def _inside(source: str, key: str, box: Box, extent) -> None:
+def _inside(source: str, key: str, *, box: Box, extent) -> None:
     tol = 1e-9 * max(extent)
     for a, (lo, hi, top) in enumerate(zip(box.lo, box.hi, extent, strict=True)):
         if lo < -tol or hi > top + tol:
@@ -444,11 +444,11 @@ def _gauges(top: _Table, *, dim: int, extent, n_fluid: int) -> tuple:
         kind = g.take("kind", _choice(KINDS), required=True)
         if kind == "front":
             axes = ("x", "y", "z")[:dim]
-            axis = axes.index(g.take("axis", _choice(axes), "x"))
-            direction = g.take("direction", _integer(choices=(1, -1)), 1)
-            definition = g.take("definition", _choice(FRONTS), "soft")
-            tau_dx = g.take("tau_dx", _number(strict=False), 0.5)
-            count = g.take("count", _integer(minimum=1), 0)
+            axis = axes.index(g.take("axis", _choice(axes), default="x"))
+            direction = g.take("direction", _integer(choices=(1, -1)), default=1)
+            definition = g.take("definition", _choice(FRONTS), default="soft")
+            tau_dx = g.take("tau_dx", _number(strict=False), default=0.5)
+            count = g.take("count", _integer(minimum=1), default=0)
             if definition == "quantile" and not 1 <= count <= n_fluid:
                 g.fail(f"a quantile front needs 1 <= count <= {n_fluid} (the particles)", "count")
             g.done(("kind", "axis", "direction", "definition", "tau_dx", "count"))
@@ -463,7 +463,7 @@ def _gauges(top: _Table, *, dim: int, extent, n_fluid: int) -> tuple:
             g.done(("kind", "position"))
             gauges.append(Pressure(name=name, position=position))
             continue
-        top_y = g.take("top", _number(minimum=position[1]), extent[1])
+        top_y = g.take("top", _number(minimum=position[1]), default=extent[1])
         g.done(("kind", "position", "top"))
         gauges.append(Height(name=name, position=position, top=top_y))
     return tuple(gauges)
@@ -472,9 +472,9 @@ def _gauges(top: _Table, *, dim: int, extent, n_fluid: int) -> tuple:
 def _model(t: _Table):
     from jaxsph.state import DENSITY_DIFFUSION, MODELS
 
-    model = t.take("name", _choice(MODELS), "les")
-    stabilise = t.take("stabilise", _boolean, False)
-    precision = t.take("precision", _choice(("float32", "float64")), "float32")
+    model = t.take("name", _choice(MODELS), default="les")
+    stabilise = t.take("stabilise", _boolean, default=False)
+    precision = t.take("precision", _choice(("float32", "float64")), default="float32")
     c0 = t.take("c0", _number())
     params = {}
     for name in PARAMS:

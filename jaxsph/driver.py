@@ -50,7 +50,7 @@ class _Observe:
 
     def __call__(self, config: Config, state: State):
         vmax = jnp.max(jnp.linalg.norm(state.velocity, axis=-1))
-        return hard_front(config, state), vmax, gauges.evaluate(self.gauges, config, state)
+        return hard_front(config, state), vmax, gauges.evaluate(config, state, gauges=self.gauges)
 
     def __hash__(self):
         return hash(("observe", self.gauges))
@@ -316,9 +316,9 @@ def simulate(
         worst = np.zeros(len(integrate.LIMITS))
         state, step = scene.state, 0
         front_t, front_x = [np.zeros(1)], [np.asarray([float(hard_front(config, state))])]
-        gauge_v = [np.asarray(gauges.evaluate(scene.gauges, config, state), float)[None]]
+        gauge_v = [np.asarray(gauges.evaluate(config, state, gauges=scene.gauges), float)[None]]
         if writer is not None:
-            writer.add_front(front_t[0], front_x[0], gauge_v[0])
+            writer.add_front(front_t[0], front_x[0], gauges=gauge_v[0])
         frame(state, 0)
     else:
         if start.step % chunk_steps:
@@ -378,7 +378,7 @@ def simulate(
             front_x.append(fx.astype(float))
             gauge_v.append(np.asarray(gv, float))
             if writer is not None:
-                writer.add_front(t_obs, fx, gauge_v[-1])
+                writer.add_front(t_obs, fx, gauges=gauge_v[-1])
             frame(state, step)
             if bar is not None:
                 bar.update(chunk_steps)

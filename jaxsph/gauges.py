@@ -43,7 +43,7 @@ KINDS = ("pressure", "height", "front")
 SURFACE_PHI = 0.5
 
 
-def _near(config: Config, point, reach: float, *, free_axes=()):
+def _near(config: Config, point, *, reach: float, free_axes=()):
     """The images whose every plane is within ``reach`` of ``point`` (axes in
     free_axes count as near: the gauge spans them)."""
     keep = []
@@ -53,19 +53,19 @@ def _near(config: Config, point, reach: float, *, free_axes=()):
     return keep
 
 
-def _points(config: Config, state: State, images):
+def _points(config: Config, state: State, *, images):
     """Positions (P, d) and densities (P,) of the fluid and its ghosts through
     ``images``."""
     pos, rho = [state.position], [state.density]
     for image in images:
-        p, _, r = boundary.ghosts_of(config, image, state.position, state.velocity,
-                                     state.density)  # fmt: skip
+        p, _, r = boundary.ghosts_of(config, image, position=state.position,
+                                     velocity=state.velocity, density=state.density)  # fmt: skip
         pos.append(p)
         rho.append(r)
     return jnp.concatenate(pos), jnp.concatenate(rho)
 
 
-def _kernel(config: Config, samples, points):
+def _kernel(config: Config, *, samples, points):
     """W(|s - x_b|) (S, P) between sample points (S, d) and points (P, d), 1/m^d."""
     r2 = jnp.sum((samples[:, None, :] - points[None, :, :]) ** 2, axis=-1)
     r = jnp.sqrt(jnp.maximum(r2, 1e-30))  # never sqrt(0): gradients stay finite
@@ -81,10 +81,10 @@ class Pressure:
     kind: ClassVar[str] = "pressure"
 
     def __call__(self, config: Config, state: State):
-        images = _near(config, self.position, 2.0 * config.h)
-        x, rho = _points(config, state, images)
+        images = _near(config, self.position, reach=2.0 * config.h)
+        x, rho = _points(config, state, images=images)
         point = jnp.asarray(self.position, x.dtype)[None]
-        vw = _kernel(config, point, x)[0] * config.mass / rho
+        vw = _kernel(config, samples=point, points=x)[0] * config.mass / rho
         total = jnp.sum(vw)
         dry = total <= 0.0
         return jnp.where(dry, 0.0, jnp.sum(vw * pressure(config, rho)) / jnp.where(dry, 1, total))
@@ -107,12 +107,12 @@ class Height:
         y0 = self.position[1]
         ds = 0.5 * config.dx
         n = max(2, math.ceil((self.top - y0) / ds) + 1)
-        images = _near(config, self.position, 2.0 * config.h, free_axes=(1,))
-        x, rho = _points(config, state, images)
+        images = _near(config, self.position, reach=2.0 * config.h, free_axes=(1,))
+        x, rho = _points(config, state, images=images)
         ys = y0 + ds * jnp.arange(n, dtype=x.dtype)
         base = jnp.asarray(self.position, x.dtype)
         samples = jnp.broadcast_to(base, (n, config.dim)).at[:, 1].set(ys)
-        phi = _kernel(config, samples, x) @ (config.mass / rho)
+        phi = _kernel(config, samples=samples, points=x) @ (config.mass / rho)
         wet = phi >= SURFACE_PHI
         k = jnp.max(jnp.where(wet, jnp.arange(n), -1))
         lo, hi = phi[jnp.clip(k, 0, n - 1)], phi[jnp.clip(k + 1, 0, n - 1)]
@@ -162,7 +162,7 @@ class Front:
 Gauge = Pressure | Height | Front
 
 
-def evaluate(gauges, config: Config, state: State):
+def evaluate(config: Config, state: State, *, gauges):
     """Every gauge's value at ``state``: (G,) in the state's dtype (Pa or m)."""
     if not gauges:
         return jnp.zeros(0, state.position.dtype)

@@ -215,7 +215,7 @@ class Writer:
         ds.resize(n0 + values.shape[0], axis=0)
         ds[n0:] = values
 
-    def add_front(self, t, x, gauges=None) -> None:
+    def add_front(self, t, x, *, gauges=None) -> None:
         """Append front samples: times t (M,) s, fronts x (M,) m and, where the scene
         has gauges, their values (M, G) in the order of scene.gauges."""
         self._append(self.f["front/t"], t)

@@ -144,7 +144,7 @@ def test_square_column_file_starts_as_described():
     assert scene.config.n_fluid == 36 and dx == pytest.approx(a / 6)
     assert scene.meta["tank_length"] == pytest.approx(8 * a)
     v = dict(zip([g.name for g in scene.gauges],
-                 np.asarray(gauges.evaluate(scene.gauges, scene.config, scene.state)),
+                 np.asarray(gauges.evaluate(scene.config, scene.state, gauges=scene.gauges)),
                  strict=True))  # fmt: skip
     assert abs(v["column"] - a) < 0.2 * dx  # the column's height at the left wall
     assert v["toe"] == 0.0  # dry until the surge arrives

@@ -33,7 +33,7 @@ def _still_tank(particles: int = 10):
 def test_gauges_read_the_hydrostatic_start():
     scene = _still_tank().scene()
     v = dict(zip([g.name for g in scene.gauges],
-                 np.asarray(gauges.evaluate(scene.gauges, scene.config, scene.state)),
+                 np.asarray(gauges.evaluate(scene.config, scene.state, gauges=scene.gauges)),
                  strict=True))  # fmt: skip
     # The ghosts below the bed and behind the wall complete the kernel there, so a gauge
     # on a face reads the face's load: without them the bed gauge reads the pressure
@@ -61,7 +61,7 @@ def test_a_dry_gauge_and_a_gauge_above_the_water():
     scene = _still_tank(6).scene()
     dry = gauges.Pressure(name="air", position=(0.146, 0.4))
     above = gauges.Height(name="shelf", position=(0.146, 0.3))
-    v = gauges.evaluate(scene.with_gauges(dry, above).gauges, scene.config, scene.state)
+    v = gauges.evaluate(scene.config, scene.state, gauges=scene.with_gauges(dry, above).gauges)
     np.testing.assert_array_equal(np.asarray(v), [0.0, 0.0])
 
 
@@ -74,7 +74,7 @@ def test_front_gauges_read_the_column_faces_at_rest():
         gauges.Front(name="back", direction=-1, definition="max"),
         gauges.Front(name="top", axis=1, definition="quantile", count=6),
     ).gauges
-    v = np.asarray(gauges.evaluate(fronts, scene.config, scene.state))
+    v = np.asarray(gauges.evaluate(scene.config, scene.state, gauges=fronts))
     # The soft maximum at tau = dx / 2 weighs the k-th column behind the face by e^-2k,
     # and so lies dx sum k e^-2k / sum e^-2k behind it (over the column's 6 columns;
     # dx e^-2 / (1 - e^-2) for many: jaxsph.observables).

@@ -140,7 +140,7 @@ def _is_still(blocks, *, length: float, width: float, dim: int) -> bool:
     return full and b.lo[1] == 0.0
 
 
-def _wall_k_probe(fluid_parts, blocks, dx: float):
+def _wall_k_probe(fluid_parts, *, blocks, dx: float):
     """(probe point, depth): the particle on the bed nearest the middle of the deepest
     block resting on the bed, and that block's depth; with none on the bed, a point dx/2
     above the bed under the middle of the first block, and its top."""
@@ -234,7 +234,7 @@ def tank_scene(
     # of the column above a bottom particle: K phi = g depth / dx, phi from wall_support
     # (against the whole outline, whichever faces have walls). Monaghan & Kajtar's
     # K ~ g H0 is the same order (here K is about 1.2 g H0).
-    probe, depth = _wall_k_probe(parts, blocks, dx)
+    probe, depth = _wall_k_probe(parts, blocks=blocks, dx=dx)
     outline = walls if len(walls) and len(sides) == len(no_slip) else tank_walls(**wall_kw)
     phi = wall_support(outline, probe, h, 2.0)
     params = {"wall_k": 9.81 * depth / (dx * phi), **MODEL_PARAMS[model], **(params or {})}
