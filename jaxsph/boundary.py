@@ -2,7 +2,8 @@
 
 The point array that the neighbour list sees is laid out as
 
-    [fluid (Nf) | wall (Nw) | ghosts of image 0 (G0) | ghosts of image 1 (G1) | ...]
+    [fluid (Nf) | wall (Nw) | ghosts of image 0 (G0) | ghosts of image 1 (G1) | ...
+     | obstacle particles (Ns)]
 
 A ghost is the mirror image of a fluid particle across a plane (or across two or
 three, at a corner), with the normal velocity components reversed. It takes part in
@@ -19,6 +20,19 @@ that can matter. At every table build, ``ghost_parents`` puts those first into t
 image's fixed number of slots (``config.ghost_caps``); the slots left over hold far
 particles whose ghosts are kept out of the cell list, and a full image raises
 neighbors.GHOST_OVERFLOW so the host can grow it.
+
+Obstacles (axis-aligned boxes inside the tank) are filled with particles on the
+fluid's lattice, after Adami, Hu & Adams (2012): they take part in every pair sum as
+fluid would, at rest, with the pressure extrapolated from the fluid around each one
+(their eq. 27 for a wall at rest),
+
+    p_s = (sum_f p_f W_sf + sum_f rho_f (g . r_sf) W_sf) / sum_f W_sf,  r_sf = x_s - x_f,
+
+and the density that the Tait EOS gives for it. So the obstacle carries the water's
+pressure, hydrostatic part included, at any corner, where a mirror plane cannot. They
+follow the Monaghan-Kajtar wall particles in the walls array (Config.n_solid) and the
+ghosts in the point array; an obstacle on a mirror plane continues through it by the
+kernel's reach, as the mirror image of the obstacle would.
 """
 
 from __future__ import annotations
@@ -26,11 +40,11 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.kernel import wendland_wall
+from jaxsph.kernel import cubic_spline, wendland_wall
 from jaxsph.neighbors import GHOST_OVERFLOW, stable_order
 from jaxsph.state import Config, State
 
-FLUID, WALL, GHOST = 0, 1, 2
+FLUID, WALL, GHOST, SOLID = 0, 1, 2, 3
 
 
 def point_kinds(config: Config) -> np.ndarray:
@@ -40,6 +54,7 @@ def point_kinds(config: Config) -> np.ndarray:
             np.full(config.n_fluid, FLUID, np.int8),
             np.full(config.n_wall, WALL, np.int8),
             np.full(config.n_ghost, GHOST, np.int8),
+            np.full(config.n_solid, SOLID, np.int8),
         ]
     )
 
@@ -94,15 +109,18 @@ def _slices(config: Config):
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-def extend(config: Config, state: State, walls, ghosts):
+def extend(config: Config, state: State, walls, ghosts, *, solid=None):
     """Positions (P, d), velocities (P, d) and densities (P,) of all points.
 
-    walls: (Nw, d) wall-particle positions; wall velocity is zero and wall density rho0.
-    ghosts: (G,) parent index of each ghost slot (Table.ghosts).
+    walls: (Nw + Ns, d) wall-particle positions, the obstacles' last; wall velocity is
+    zero and wall density rho0. ghosts: (G,) parent index of each ghost slot
+    (Table.ghosts). solid: (index, mask) of the obstacles' fluid partners
+    (Table.solid_index, solid_mask), for their extrapolated densities (None: rho0).
     """
-    pos = [state.position, walls]
-    vel = [state.velocity, jnp.zeros_like(walls)]
-    rho = [state.density, jnp.full(walls.shape[0], config.rho0, state.density.dtype)]
+    mk = walls[: config.n_wall]
+    pos = [state.position, mk]
+    vel = [state.velocity, jnp.zeros_like(mk)]
+    rho = [state.density, jnp.full(config.n_wall, config.rho0, state.density.dtype)]
     for image, (a, b) in zip(config.images, _slices(config), strict=True):
         idx = ghosts[a:b]
         p, u, r = ghosts_of(config, image, position=state.position[idx],
@@ -110,7 +128,37 @@ def extend(config: Config, state: State, walls, ghosts):
         pos.append(p)
         vel.append(u)
         rho.append(r)
+    if config.n_solid:
+        solids = walls[config.n_wall :]
+        pos.append(solids)
+        vel.append(jnp.zeros_like(solids))
+        if solid is None:
+            rho.append(jnp.full(config.n_solid, config.rho0, state.density.dtype))
+        else:
+            rho.append(solid_density(config, state, solids, index=solid[0], mask=solid[1]))
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
+
+
+def solid_density(config: Config, state: State, solids, *, index, mask):
+    """Densities (Ns,) of the obstacles' particles at ``solids`` (Ns, d): the Tait
+    density of the pressure extrapolated from their fluid partners (index, mask:
+    (Ns, K) into the point array, whose fluid part is ``state``); rho0 where no fluid
+    is within 2h."""
+    idx = jnp.where(mask, index, 0)  # padding repeats the query's own index
+    x_f, rho_f = state.position[idx], state.density[idx]  # (Ns, K, d), (Ns, K)
+    r = solids[:, None, :] - x_f
+    r2 = jnp.sum(r * r, axis=-1)
+    dist = jnp.sqrt(jnp.where(mask, r2, 1.0))
+    w = jnp.where(mask, cubic_spline(dist / config.h, config.h, config.dim), 0.0)
+    gamma = int(config.gamma) if float(config.gamma).is_integer() else config.gamma
+    p_f = config.B * ((rho_f / config.rho0) ** gamma - 1.0)
+    if config.physics.gravity:  # g . r_sf with g = -g e_y
+        p_f = p_f - rho_f * config.g * r[..., 1]
+    total = jnp.sum(w, axis=1)
+    wet = total > 0.0
+    p_s = jnp.where(wet, jnp.sum(w * p_f, axis=1) / jnp.where(wet, total, 1.0), 0.0)
+    ratio = jnp.maximum(1.0 + p_s / config.B, 1e-6)
+    return config.rho0 * ratio ** (1.0 / config.gamma)
 
 
 def ghosts_of(config: Config, image, *, position, velocity, density):
@@ -159,17 +207,19 @@ def table_points(config: Config, state: State, walls):
     ghosts, valid, flags = ghost_parents(config, state.position)
     points, _, _ = extend(config, state, walls, ghosts)
     active = None
-    if config.n_ghost or config.n_wall:
-        parts = [jnp.ones(config.n_fluid, bool), jnp.zeros(config.n_wall, bool), valid]
+    if config.n_ghost or config.n_wall or config.n_solid:
+        parts = [jnp.ones(config.n_fluid, bool), jnp.zeros(config.n_wall, bool), valid,
+                 jnp.ones(config.n_solid, bool)]  # fmt: skip
         active = jnp.concatenate(parts)
     return points, active, ghosts, flags
 
 
 def extend_scalar(config: Config, fluid_values, ghosts, *, wall_value: float = 0.0):
-    """A per-particle scalar (Nf,) extended to all points: walls get ``wall_value``,
-    ghosts their parent's value."""
+    """A per-particle scalar (Nf,) extended to all points: walls (and obstacles) get
+    ``wall_value``, ghosts their parent's value."""
     parts = [fluid_values, jnp.full(config.n_wall, wall_value, fluid_values.dtype)]
-    return jnp.concatenate(parts + [fluid_values[ghosts]])
+    solid = [jnp.full(config.n_solid, wall_value, fluid_values.dtype)]
+    return jnp.concatenate(parts + [fluid_values[ghosts]] + solid)
 
 
 def reflect_into_fluid_side(config: Config, state: State) -> State:
@@ -180,12 +230,32 @@ def reflect_into_fluid_side(config: Config, state: State) -> State:
     pressure act first) is undone here.
     """
     x, v = state.position, state.velocity
+    for lo, hi in config.obstacles:
+        x, v = _reflect_out_of_box(config, x, v, lo, hi)
     for axis, plane, side in config.planes:
         xa, va = x[:, axis], v[:, axis]
         out = side * (xa - plane) < 0.0
         x = x.at[:, axis].set(jnp.where(out, 2.0 * plane - xa, xa))
         v = v.at[:, axis].set(jnp.where(out, -va, va))
     return state._replace(position=x, velocity=v)
+
+
+def _reflect_out_of_box(config: Config, x, v, lo, hi):
+    """Specular reflection, through its nearest face open to the fluid (not one on a
+    mirror plane), of any particle inside the obstacle box [lo, hi]: the obstacle's
+    pressure acts first, but a fast thin jet at coarse resolution can step into it."""
+    d = config.dim
+    faces = [(a, lo[a], -1) for a in range(d)] + [(a, hi[a], 1) for a in range(d)]
+    on_plane = {(a, p) for a, p, _ in config.planes}
+    inside = jnp.all((x > jnp.asarray(lo, x.dtype)) & (x < jnp.asarray(hi, x.dtype)), axis=1)
+    depth = jnp.stack([jnp.where((a, p) in on_plane, jnp.inf, s * (p - x[:, a]))
+                       for a, p, s in faces], axis=1)  # fmt: skip
+    nearest = jnp.argmin(depth, axis=1)
+    for j, (a, p, _) in enumerate(faces):
+        hit = inside & (nearest == j)
+        x = x.at[:, a].set(jnp.where(hit, 2.0 * p - x[:, a], x[:, a]))
+        v = v.at[:, a].set(jnp.where(hit, -v[:, a], v[:, a]))
+    return x, v
 
 
 def wall_coefficient(config: Config, wall_k, r2, q, is_wall):

@@ -1,7 +1,8 @@
 """Case files: a scene described in TOML (docs/scenes.md), read with ``tomllib``.
 
-A case file only describes: the tank, the blocks of water, the model, the resolution,
-the times and the gauges. ``load`` checks every key and value and returns a ``Case``;
+A case file only describes: the tank, the blocks of water, the obstacles, the model,
+the resolution, the times and the gauges. ``load`` checks every key and value and
+returns a ``Case``;
 ``Case.scene()`` builds the Scene through scenes.tank, with the file's full text in
 its meta (``case_toml``), which the output file keeps as an attribute. A bad file
 raises ``CaseError``, whose one-line message names the file, the key and the problem.
@@ -190,7 +191,7 @@ class Case:
     (scenes.tank.FACES); blocks: the water (scenes.tank.Block); model: 'sph', 'xsph'
     or 'les'; params: Params overrides; physics: Physics overrides; c0: speed of sound
     (None: the scene's default); dt: None for the scene's default; gauges:
-    jaxsph.gauges' Pressure, Height and Front.
+    jaxsph.gauges' Pressure, Height and Front; obstacles: solid boxes (Block).
     """
 
     source: str
@@ -213,6 +214,7 @@ class Case:
     t_end: float
     save_every: float
     gauges: tuple = ()
+    obstacles: tuple = ()
 
     def fail(self, key: str, problem: str):
         raise CaseError(f"{self.source}: {key}: {problem}")
@@ -231,6 +233,7 @@ class Case:
             length_scale=self.length_scale, dt=self.dt, precision=self.precision,
             physics_overrides=self.physics, params=self.params, stabilise=self.stabilise,
             c0=self.c0, meta=dict(case_toml=self.text, case_file=self.source),
+            obstacles=self.obstacles,
         )  # fmt: skip
         limit = min(stable_dt(scene.config, scene.params))
         if self.dt is not None and self.dt > limit:
@@ -300,29 +303,13 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     snap = _snapper(dx)
     length, height, width = snap(length), snap(height), snap(width)
     extent = (length, height, width)[:dim]
-    blocks = []
-    for i, b in enumerate(boxes):
-        key = f"fluid[{i}]"
-        size = tuple(snap(s) for s in b.size)
-        _inside(source, key, box=Box(b.lo, size), extent=extent)
-        for a, s in enumerate(size):
-            n = s / dx
-            if abs(n - round(n)) > SNAP_DX * max(1.0, n) or round(n) < 1:
-                axis = "xyz"[a]
-                raise CaseError(
-                    f"{source}: {key}.size: {s:g} m along {axis} is {n:.4g} dx, not a whole "
-                    f"number of dx = {dx:.6g} m; choose a size or a resolution that divides it"
-                )
-        blocks.append(Block(lo=tuple(snap(v) for v in b.lo), size=size))
-    _no_overlap(source, blocks)
-    for i, b in enumerate(obstacles):
-        _inside(source, f"obstacle[{i}]", box=b, extent=extent)
-    if obstacles:
-        raise CaseError(
-            f"{source}: obstacle: obstacles need the wall treatment of Adami, Hu & Adams "
-            "(2012) for their corners, which jaxsph does not have; the tank's mirror walls "
-            "serve only its faces"
-        )
+    blocks = [_lattice_box(source, f"fluid[{i}]", b, dx=dx, extent=extent)
+              for i, b in enumerate(boxes)]  # fmt: skip
+    solids = [_lattice_box(source, f"obstacle[{i}]", b, dx=dx, extent=extent)
+              for i, b in enumerate(obstacles)]  # fmt: skip
+    # An obstacle may stand in a block: it is cut out of the water.
+    _no_overlap(source, [(f"fluid[{i}]", b) for i, b in enumerate(blocks)])
+    _no_overlap(source, [(f"obstacle[{i}]", b) for i, b in enumerate(solids)])
 
     model, stabilise, precision, params, physics, c0 = _model(top.sub("model"))
     time = top.sub("time", required=True)
@@ -340,7 +327,7 @@ def loads(text: str, *, source: str = "<case>") -> Case:
         tank=(length, height, width), faces=faces, blocks=tuple(blocks),
         length_scale=length_scale, model=model, stabilise=stabilise, precision=precision,
         params=params, physics=physics, c0=c0, dx=dx, dt=dt, t_end=t_end,
-        save_every=save_every, gauges=gauges,
+        save_every=save_every, gauges=gauges, obstacles=tuple(solids),
     )  # fmt: skip
 
 
@@ -421,13 +408,29 @@ def _inside(source: str, key: str, *, box: Box, extent) -> None:
             )
 
 
-def _no_overlap(source: str, blocks) -> None:
-    for i, a in enumerate(blocks):
-        for j in range(i):
-            b = blocks[j]
+def _lattice_box(source: str, key: str, box: Box, *, dx: float, extent) -> Block:
+    """A block or an obstacle on the lattice: inside the tank, each size a whole number
+    of dx (CaseError naming ``key`` otherwise)."""
+    snap = _snapper(dx)
+    size = tuple(snap(s) for s in box.size)
+    _inside(source, key, box=Box(box.lo, size), extent=extent)
+    for a, s in enumerate(size):
+        n = s / dx
+        if abs(n - round(n)) > SNAP_DX * max(1.0, n) or round(n) < 1:
+            raise CaseError(
+                f"{source}: {key}.size: {s:g} m along {'xyz'[a]} is {n:.4g} dx, not a whole "
+                f"number of dx = {dx:.6g} m; choose a size or a resolution that divides it"
+            )
+    return Block(lo=tuple(snap(v) for v in box.lo), size=size)
+
+
+def _no_overlap(source: str, boxes) -> None:
+    """CaseError where two of the (key, Block) boxes share a volume (touching is fine)."""
+    for i, (key, a) in enumerate(boxes):
+        for other, b in boxes[:i]:
             pairs = zip(a.lo, a.size, b.lo, b.size, strict=True)
             if all(min(p + s, q + t) - max(p, q) > 1e-9 for p, s, q, t in pairs):
-                raise CaseError(f"{source}: fluid[{i}]: overlaps fluid[{j}]")
+                raise CaseError(f"{source}: {key}: overlaps {other}")
 
 
 def _gauges(top: _Table, *, dim: int, extent, n_fluid: int) -> tuple:

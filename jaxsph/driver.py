@@ -116,6 +116,12 @@ def _grow(config: Config, flags: Overflow) -> tuple[Config, str]:
         return new, (
             f"{Overflow.WALL_NEIGHBOR}: wall-neighbour capacity {config.kw_cap} -> {new.kw_cap}"
         )
+    if flags & Overflow.SOLID_NEIGHBOR:
+        new = config.replace(ks_cap=int(math.ceil(config.ks_cap * 1.3)) + 1)
+        return new, (
+            f"{Overflow.SOLID_NEIGHBOR}: obstacle-neighbour capacity {config.ks_cap} -> "
+            f"{new.ks_cap}"
+        )
     if flags & Overflow.GHOST:
         caps = tuple(min(config.n_fluid, int(math.ceil(c * 1.5)) + 1) for c in config.ghost_caps)
         new = config.replace(ghost_caps=caps)

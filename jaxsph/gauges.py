@@ -8,14 +8,16 @@ file, RunResult.gauges), declared in a case file's [gauges] table or in Python w
   points the solver itself sees across the tank faces: a ghost carries its parent's
   pressure, plus rho0 g (y_parent - y_ghost) through the bed. So a gauge on a face
   reads the pressure the face carries, without the bias of a kernel cut in half there.
-  The Monaghan-Kajtar wall particles carry no pressure and are left out. A dry gauge
-  (no fluid within 2h) reads 0.
+  The obstacles' particles within 2h enter with their extrapolated pressure
+  (boundary.solid_density). The Monaghan-Kajtar wall particles carry no pressure and
+  are left out. A dry gauge (no fluid within 2h) reads 0.
 * ``Height``: the free-surface height above a point on a vertical line. The kernel
-  sum phi(y) = sum_b V_b W(x - x_b) (over fluid and ghosts, so phi = 1 inside the water
-  also beside a face) is sampled every dx / 2 up the line from the point to ``top``;
-  the height is where phi last falls through 1/2, interpolated between samples, minus
-  the point's y. A uniform half-space gives phi = 1/2 exactly at its surface; a lone
-  droplet, whose own phi is below 1/2 (0.27 in 2D at h = 1.3 dx), is not counted.
+  sum phi(y) = sum_b V_b W(x - x_b) (over fluid, ghosts and obstacles, so phi = 1 inside
+  the water also beside a face; the line starts on the surface it stands on) is
+  sampled every dx / 2 up the line from the point to ``top``; the height is where phi
+  last falls through 1/2, interpolated between samples, minus the point's y. A uniform
+  half-space gives phi = 1/2 exactly at its surface; a lone droplet, whose own phi is
+  below 1/2 (0.27 in 2D at h = 1.3 dx), is not counted.
 * ``Front``: the surge front along an axis (jaxsph.observables): the soft maximum, the
   leading particle or the count-th particle of direction * x_axis, plus dx / 2, so the
   leading particle's face of a lattice reads where the face is; the soft maximum lies
@@ -31,6 +33,7 @@ from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsph import boundary
 from jaxsph.kernel import cubic_spline
@@ -53,15 +56,23 @@ def _near(config: Config, point, *, reach: float, free_axes=()):
     return keep
 
 
-def _points(config: Config, state: State, *, images):
-    """Positions (P, d) and densities (P,) of the fluid and its ghosts through
-    ``images``."""
+def _points(config: Config, state: State, *, images, solids=()):
+    """Positions (P, d) and densities (P,) of the fluid, its ghosts through ``images``
+    and the obstacles' particles at ``solids`` (their extrapolated densities)."""
     pos, rho = [state.position], [state.density]
     for image in images:
         p, _, r = boundary.ghosts_of(config, image, position=state.position,
                                      velocity=state.velocity, density=state.density)  # fmt: skip
         pos.append(p)
         rho.append(r)
+    if solids:
+        x_s = jnp.asarray(solids, state.position.dtype)
+        r2 = jnp.sum((x_s[:, None, :] - state.position[None, :, :]) ** 2, axis=-1)
+        index = jnp.broadcast_to(jnp.arange(config.n_fluid), r2.shape)
+        rho_s = boundary.solid_density(config, state, x_s, index=index,
+                                       mask=r2 < (2.0 * config.h) ** 2)  # fmt: skip
+        pos.append(x_s)
+        rho.append(rho_s)
     return jnp.concatenate(pos), jnp.concatenate(rho)
 
 
@@ -78,11 +89,12 @@ class Pressure:
 
     name: str
     position: tuple[float, ...]
+    solids: tuple = ()  # the obstacles' particles within 2h (filled in by check)
     kind: ClassVar[str] = "pressure"
 
     def __call__(self, config: Config, state: State):
         images = _near(config, self.position, reach=2.0 * config.h)
-        x, rho = _points(config, state, images=images)
+        x, rho = _points(config, state, images=images, solids=self.solids)
         point = jnp.asarray(self.position, x.dtype)[None]
         vw = _kernel(config, samples=point, points=x)[0] * config.mass / rho
         total = jnp.sum(vw)
@@ -101,6 +113,7 @@ class Height:
     name: str
     position: tuple[float, ...]
     top: float | None = None
+    solids: tuple = ()  # the obstacles' particles within 2h of the line (check)
     kind: ClassVar[str] = "height"
 
     def __call__(self, config: Config, state: State):
@@ -108,7 +121,7 @@ class Height:
         ds = 0.5 * config.dx
         n = max(2, math.ceil((self.top - y0) / ds) + 1)
         images = _near(config, self.position, reach=2.0 * config.h, free_axes=(1,))
-        x, rho = _points(config, state, images=images)
+        x, rho = _points(config, state, images=images, solids=self.solids)
         ys = y0 + ds * jnp.arange(n, dtype=x.dtype)
         base = jnp.asarray(self.position, x.dtype)
         samples = jnp.broadcast_to(base, (n, config.dim)).at[:, 1].set(ys)
@@ -169,6 +182,21 @@ def evaluate(config: Config, state: State, *, gauges):
     return jnp.stack([jnp.asarray(g(config, state), state.position.dtype) for g in gauges])
 
 
+def _solids_near(scene, gauge) -> tuple:
+    """The obstacles' particles within 2h of a pressure gauge's point, or of a height
+    gauge's line, as a tuple of points (static: obstacles do not move)."""
+    c = scene.config
+    if not c.n_solid:
+        return ()
+    x = np.asarray(scene.walls)[c.n_wall :]
+    d = x - np.asarray(gauge.position)
+    reach = 2.0 * c.h
+    if isinstance(gauge, Height):  # the distance to the segment from the point to top
+        d[:, 1] = np.maximum(d[:, 1] - (gauge.top - gauge.position[1]), np.minimum(d[:, 1], 0))
+    near = np.sum(d * d, axis=1) < reach * reach
+    return tuple(tuple(float(v) for v in p) for p in x[near])
+
+
 def check(gauges, scene) -> tuple:
     """The gauges, checked against ``scene`` (ValueError naming the gauge): names of
     letters, digits, '_' and '-', each once; points of the scene's dimension; a front
@@ -201,5 +229,7 @@ def check(gauges, scene) -> tuple:
             if top is None or not top > g.position[1]:
                 raise ValueError(f"gauge {g.name}: give a top above the gauge's y")
             g = dataclasses.replace(g, top=float(top))
+        if isinstance(g, Pressure | Height):
+            g = dataclasses.replace(g, solids=_solids_near(scene, g))
         out.append(g)
     return tuple(out)

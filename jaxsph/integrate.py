@@ -27,7 +27,14 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from jaxsph import boundary
-from jaxsph.neighbors import SKIN_EXCEEDED, Table, build_table, build_wall_table
+from jaxsph.neighbors import (
+    NEIGHBOR_OVERFLOW,
+    SKIN_EXCEEDED,
+    SOLID_NEIGHBOR_OVERFLOW,
+    Table,
+    build_table,
+    build_wall_table,
+)
 from jaxsph.physics import Maxima, pair_speed, rates
 from jaxsph.state import Config, Params, State
 
@@ -109,7 +116,8 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table, *
     mid = _axpy(half, state, r0)
     corrected = _axpy(half, state, rate(mid))
     new = State(*(2.0 * c - s for c, s in zip(corrected, state, strict=True)))
-    new = boundary.reflect_into_fluid_side(config, new) if config.planes else new
+    if config.planes or config.obstacles:
+        new = boundary.reflect_into_fluid_side(config, new)
     return (new, mx) if maxima else new
 
 
@@ -129,11 +137,13 @@ def neighbor_table(config: Config, state: State, walls, *, query_start=0, n_quer
         active=active,
     )
     table = table._replace(ghosts=ghosts, flags=table.flags | flags)
+    if config.n_solid:
+        table = _solid_table(config, points, table)
     if not config.n_wall:
         return table
     rows, index, mask, flags = build_wall_table(
         jax.lax.dynamic_slice_in_dim(state.position, query_start, n_query),
-        walls,
+        walls[: config.n_wall],
         grid=config.grid,
         r_cut=config.r_list,
         cell_cap=config.wall_cell_cap,
@@ -143,6 +153,19 @@ def neighbor_table(config: Config, state: State, walls, *, query_start=0, n_quer
     return table._replace(
         wall_rows=rows, wall_index=index, wall_mask=mask, flags=table.flags | flags
     )
+
+
+def _solid_table(config: Config, points, table: Table) -> Table:
+    """``table`` with the fluid partners of every obstacle particle (Table.solid_index),
+    a SOLID_NEIGHBOR bit where one has more than config.ks_cap."""
+    fluid = jnp.arange(points.shape[0]) < config.n_fluid
+    solid = build_table(points, config.n_solid, grid=config.grid, r_cut=config.r_list,
+                        cell_cap=config.cell_cap, k_cap=config.ks_cap,
+                        query_start=config.solid_start, active=fluid)  # fmt: skip
+    over = jnp.where(solid.flags & NEIGHBOR_OVERFLOW, SOLID_NEIGHBOR_OVERFLOW, 0)
+    flags = table.flags | (solid.flags & ~NEIGHBOR_OVERFLOW) | over
+    return table._replace(solid_index=solid.index, solid_mask=solid.mask,
+                          flags=flags.astype(jnp.int32))  # fmt: skip
 
 
 def _table(config: Config, state: State, walls) -> Table:

@@ -16,7 +16,8 @@ Layout (also in docs/output.md):
     /frames/config              (F, 5 + images) the capacities and rebuild interval in
                                 force at each frame (columns: its attribute "columns")
     /frames/dt_ratios           (F, 3) largest dt / step limit so far (acoustic, force, viscous)
-    /particles/kind             (N,) 0 fluid, 1 wall (walls are appended after the fluid)
+    /particles/kind             (N,) 0 fluid, 1 wall, 3 obstacle (after the fluid, in
+                                that order)
 
 A frame is complete once /frames/t holds its time: its arrays are written and flushed
 first, its time last. The fluid rows of a complete frame, with its step and config
@@ -108,7 +109,8 @@ class Writer:
         self.f = h5py.File(path, "w")
         for k, v in attrs.items():
             self.f.attrs[k] = v
-        kinds = boundary.point_kinds(c)[: c.n_fluid + c.n_wall]
+        kinds = boundary.point_kinds(c)
+        kinds = np.concatenate([kinds[: c.n_fluid + c.n_wall], kinds[c.solid_start :]])
         self.f.create_dataset("particles/kind", data=kinds.astype(np.int8))
         n, dtype = len(kinds), np.dtype(scene.dtype)
         mk = self.f.create_dataset
@@ -163,7 +165,8 @@ class Writer:
             self.close()
             raise ValueError(f"{path} does not record the gauges of this scene")
         pos = f["frames/position"]
-        if pos.shape[1:] != (c.n_fluid + c.n_wall, c.dim) or pos.dtype != np.dtype(scene.dtype):
+        n_points = c.n_fluid + c.n_wall + c.n_solid
+        if pos.shape[1:] != (n_points, c.dim) or pos.dtype != np.dtype(scene.dtype):
             self.close()
             raise ValueError(
                 f"{path} does not hold a run of this scene (particles or precision differ)"

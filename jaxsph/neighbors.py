@@ -50,6 +50,7 @@ class Overflow(enum.IntFlag):
     GHOST = 8  #: an image has more mirror ghosts than its ghost slots
     WALL_ROWS = 16  #: more fluid rows lie near the walls than the wall table's rows
     WALL_NEIGHBOR = 32  #: a row near the walls has more wall partners than kw_cap
+    SOLID_NEIGHBOR = 64  #: an obstacle's particle has more fluid partners than ks_cap
 
     def __str__(self) -> str:
         names = [_LABELS[bit] for bit in type(self) if bit in self]
@@ -66,6 +67,7 @@ _LABELS = {
     Overflow.GHOST: "GHOST_OVERFLOW",
     Overflow.WALL_ROWS: "WALL_ROWS_OVERFLOW",
     Overflow.WALL_NEIGHBOR: "WALL_NEIGHBOR_OVERFLOW",
+    Overflow.SOLID_NEIGHBOR: "SOLID_NEIGHBOR_OVERFLOW",
 }
 
 CELL_OVERFLOW = Overflow.CELL
@@ -74,6 +76,7 @@ SKIN_EXCEEDED = Overflow.SKIN_EXCEEDED
 GHOST_OVERFLOW = Overflow.GHOST
 WALL_ROWS_OVERFLOW = Overflow.WALL_ROWS
 WALL_NEIGHBOR_OVERFLOW = Overflow.WALL_NEIGHBOR
+SOLID_NEIGHBOR_OVERFLOW = Overflow.SOLID_NEIGHBOR
 
 
 class Table(NamedTuple):
@@ -87,6 +90,9 @@ class Table(NamedTuple):
     wall_rows: (R,) query rows that may have wall partners (slots left over hold rows
     with no wall nearby and an empty mask); wall_index (R, Kw): indices into the wall array;
     wall_mask (R, Kw): True for real wall partners (see build_wall_table).
+    solid_index, solid_mask: (Ns, Ks) the fluid partners (indices into the point array)
+    of each obstacle particle, from which its pressure is extrapolated; None without
+    obstacles.
     """
 
     index: jax.Array
@@ -97,6 +103,8 @@ class Table(NamedTuple):
     wall_rows: jax.Array
     wall_index: jax.Array
     wall_mask: jax.Array
+    solid_index: jax.Array | None = None
+    solid_mask: jax.Array | None = None
 
 
 def make_grid(lo, hi, r_cut: float, *, reach: int = 1) -> Grid:

@@ -216,7 +216,8 @@ def partners(config: Config, state: State, walls, table: Table, *, rows: State |
     is taken per particle, not per pair; a field that a caller leaves unused is not
     computed under jit."""
     d = config.dim
-    pos, vel, rho = boundary.extend(config, state, walls, table.ghosts)
+    solid = (table.solid_index, table.solid_mask) if config.n_solid else None
+    pos, vel, rho = boundary.extend(config, state, walls, table.ghosts, solid=solid)
     columns = [pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)]
     gathered = _gather(columns + [rho, pressure(config, rho) / rho**2], table.index)
     x_b, v_b = tuple(gathered[:d]), tuple(gathered[d : 2 * d])
@@ -300,7 +301,10 @@ def rates(
     dx = v_a
     if ph.xsph:
         rho_bar = 0.5 * (rho_a[:, None] + rho_b)
-        c_x = jnp.where(pairs.valid, params.eps * m * pairs.w / rho_bar, 0.0)
+        # The obstacles' particles stay out of the XSPH mean: it smooths the fluid's
+        # velocity, and a wall at rest would drag the flow along it.
+        moving = pairs.valid & (table.index < config.solid_start) if config.n_solid else pairs.valid
+        c_x = jnp.where(moving, params.eps * m * pairs.w / rho_bar, 0.0)
         dx = v_a - jnp.stack([jnp.sum(c_x * vi, axis=1) for vi in v_ab], axis=-1)
     if ph.gravity:
         acc = acc.at[:, 1].add(-config.g)

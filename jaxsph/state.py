@@ -187,6 +187,9 @@ class Config:
     wall particles per cell, rows that may have wall partners (per shard), and wall
     partners per row.
     shards: number of devices the fluid rows are split over (1: no sharding).
+    n_solid, ks_cap: the obstacles' wall particles (boundary.py, after Adami, Hu &
+    Adams 2012), stored after the Monaghan-Kajtar ones in the walls array, and the
+    fluid partners per solid particle in the table that extrapolates their pressure.
     """
 
     dim: int
@@ -216,6 +219,10 @@ class Config:
     wall_rows: int = 0
     kw_cap: int = 0
     shards: int = 1
+    n_solid: int = 0
+    ks_cap: int = 0
+    #: the obstacles as boxes ((lo...), (hi...)) in m, for boundary.reflect_into_fluid_side
+    obstacles: tuple = ()
 
     def __post_init__(self):
         if len(self.ghost_caps) != len(self.images):
@@ -231,6 +238,11 @@ class Config:
 
     @property
     def n_points(self) -> int:
+        return self.n_fluid + self.n_wall + self.n_ghost + self.n_solid
+
+    @property
+    def solid_start(self) -> int:
+        """Where the obstacles' particles begin in the point array (after the ghosts)."""
         return self.n_fluid + self.n_wall + self.n_ghost
 
     @property

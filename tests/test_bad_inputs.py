@@ -116,7 +116,8 @@ CASES = [
     (RUN[:2] + ["{tmp}/width2d.toml"], "tank.width: only a 3D tank (dim = 3) has a width"),
     (RUN[:2] + ["{tmp}/save.toml"], "time.save_every: 2 s must not exceed time.t_end"),
     (RUN[:2] + ["{tmp}/shear.toml"], "model.physics.wall_shear: acts on the eddy viscosity"),
-    (RUN[:2] + ["{tmp}/obstacle.toml"], "obstacle: obstacles need the wall treatment of Adami"),
+    (RUN[:2] + ["{tmp}/obstacles.toml"], "obstacle[1]: overlaps obstacle[0]"),
+    (RUN[:2] + ["{tmp}/obstacle_dx.toml"], "obstacle[0].size: 0.05 m along x is 6.849 dx"),
     (RUN[:2] + ["{tmp}/obstacle_out.toml"], "obstacle[0]: spans y from 0 to 0.7 m, outside"),
     (RUN[:2] + ["dam_break_2d.toml", "--model", "sph"], "--model: the case file dam_break_2d"),
     (RUN[:2] + ["{tmp}/gauge_kind.toml"], "gauges.p1.kind: must be one of 'pressure', 'height'"),
@@ -142,42 +143,52 @@ particles = 20
 [time]
 t_end = 1.0
 """
+
+
+def _after(line: str, extra: str) -> tuple[str, str]:
+    """The _BAD_CASES change that adds the lines ``extra`` after ``line`` of _CASE."""
+    return line, f"{line}\n{extra}"
+
+
+def _before(line: str, extra: str) -> tuple[str, str]:
+    return line, f"{extra}\n{line}"
+
+
 #: Bad case files: {name: (the lines of _CASE to change, what replaces them)}.
 _BAD_CASES = {
     "syntax": ("[tank]", "[tank"),
     "no_t_end": ("t_end = 1.0", ""),
     "no_fluid": ("[[fluid]]\nsize = [0.146, 0.292]", ""),
-    "unknown": ("dim = 2", "dim = 2\ncolour = 'blue'"),
+    "unknown": _after("dim = 2", "colour = 'blue'"),
     "string": ("length = 0.584", "length = 'long'"),
-    "nan": ('name = "les"', 'name = "les"\ncs = nan'),
+    "nan": _after('name = "les"', "cs = nan"),
     "dim4": ("dim = 2", "dim = 4"),
     "negative": ("height = 0.584", "height = -0.5"),
     "particles1": ("particles = 20", "particles = 1"),
-    "dx_and_n": ("particles = 20", "particles = 20\ndx = 0.01"),
+    "dx_and_n": _after("particles = 20", "dx = 0.01"),
     "model": ('name = "les"', 'name = "ke"'),
     "vector": ("size = [0.146, 0.292]", "size = [0.146, 0.292, 0.1]"),
     "outside": ("size = [0.146, 0.292]", "size = [0.7, 0.292]"),
-    "overlap": ("[model]", "[[fluid]]\nposition = [0.1, 0.0]\nsize = [0.146, 0.146]\n[model]"),
+    "overlap": _before("[model]", "[[fluid]]\nposition = [0.1, 0.0]\nsize = [0.146, 0.146]"),
     "fraction": (
         "[[fluid]]\nsize = [0.146, 0.292]",
         "[case]\nlength_scale = 0.146\n[[fluid]]\nsize = [0.15, 0.292]",
-    ),
-    "open": ("height = 0.584", "height = 0.584\nfaces = { left = 'open' }"),
-    "width2d": ("height = 0.584", "height = 0.584\nwidth = 0.1"),
-    "save": ("t_end = 1.0", "t_end = 1.0\nsave_every = 2.0"),
+    ),  # fmt: skip
+    "open": _after("height = 0.584", "faces = { left = 'open' }"),
+    "width2d": _after("height = 0.584", "width = 0.1"),
+    "save": _after("t_end = 1.0", "save_every = 2.0"),
     "shear": ('name = "les"', 'name = "sph"\nphysics = { wall_shear = true }'),
-    "obstacle": ("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.05]\n[model]"),
-    "gauge_kind": ("t_end = 1.0", "t_end = 1.0\n[gauges.p1]\nkind = 'speed'"),
-    "gauge_out": (
-        "t_end = 1.0",
-        "t_end = 1.0\n[gauges.p1]\nkind = 'pressure'\nposition = [0.9, 0.1]",
+    "obstacles": _before(
+        "[model]",
+        "[[obstacle]]\nsize = [0.073, 0.073]\n[[obstacle]]\n"
+        "position = [0.0365, 0.0]\nsize = [0.073, 0.073]",
     ),
-    "gauge_count": (
-        "t_end = 1.0",
-        "t_end = 1.0\n[gauges.f]\nkind = 'front'\ndefinition = 'quantile'",
-    ),
-    "gauge_axis": ("t_end = 1.0", "t_end = 1.0\n[gauges.f]\nkind = 'front'\naxis = 'z'"),
-    "obstacle_out": ("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.7]\n[model]"),
+    "obstacle_dx": _before("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.0365]"),
+    "gauge_kind": _after("t_end = 1.0", "[gauges.p1]\nkind = 'speed'"),
+    "gauge_out": _after("t_end = 1.0", "[gauges.p1]\nkind = 'pressure'\nposition = [0.9, 0.1]"),
+    "gauge_count": _after("t_end = 1.0", "[gauges.f]\nkind = 'front'\ndefinition = 'quantile'"),
+    "gauge_axis": _after("t_end = 1.0", "[gauges.f]\nkind = 'front'\naxis = 'z'"),
+    "obstacle_out": _before("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.7]"),
 }
 
 

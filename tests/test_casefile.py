@@ -133,7 +133,8 @@ def test_scenes_lists_the_shipped_files(capsys):
 
 def test_docs_worked_example_is_the_shipped_file():
     docs = (pathlib.Path(__file__).parents[1] / "docs" / "scenes.md").read_text()
-    block = docs.split("```toml\n", 1)[1].split("```", 1)[0]
+    example = docs.split("## Worked example", 1)[1]
+    block = example.split("```toml\n", 1)[1].split("```", 1)[0]
     assert block == open(casefile.shipped()["martin_moyce_square_2d.toml"]).read()
 
 

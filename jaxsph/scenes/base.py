@@ -131,6 +131,8 @@ def assemble(
     params: dict | None = None,
     meta: dict | None = None,
     capacity_margin: float = 1.2,
+    solids: np.ndarray | None = None,
+    obstacles=(),
 ) -> Scene:
     """Build the Config (grid, capacities, rebuild interval) and the pytrees of a scene.
 
@@ -142,6 +144,8 @@ def assemble(
     ghost_region: (lo, hi) of the box the fluid can reach, which bounds how many
     particles can be near a plane and so sizes each image's ghost slots (without it,
     every image gets a slot per fluid particle). wall_reach: Config.wall_reach.
+    solids: (Ns, d) the obstacles' particles (boundary.py), stored after the walls;
+    obstacles: their boxes (Config.obstacles).
     """
     dim = fluid.shape[1]
     h = H_OVER_DX * dx
@@ -173,6 +177,8 @@ def assemble(
         no_slip=tuple(no_slip),
         wall_reach=wall_reach,
         ghost_caps=(fluid.shape[0],) * len(image_sets(planes)),
+        n_solid=0 if solids is None else len(solids),
+        obstacles=tuple(obstacles),
     )
     proto = proto.replace(ghost_caps=_ghost_caps(proto, fluid, ghost_region))
     if dt is None:
@@ -184,6 +190,14 @@ def assemble(
         density=jnp.asarray(density, dtype),
     )
     walls_j = jnp.asarray(walls.reshape(-1, dim), dtype)
+    if proto.n_solid:
+        walls_j = jnp.concatenate([walls_j, jnp.asarray(solids, dtype)])
+        # Every lattice site within the list cutoff may hold fluid: an obstacle's
+        # particle can have that many partners (plus a margin) once water reaches it.
+        ball = (math.pi if dim == 2 else 4.0 * math.pi / 3.0) * (proto.r_list / dx) ** dim
+        wall_caps = dict(ks_cap=int(math.ceil(1.3 * ball)) + 2)
+    else:
+        wall_caps = {}
     points, active, _, _ = boundary.table_points(proto, state, walls_j)
     points = np.asarray(points)
     cell_cap, k_cap = suggest_capacity(
@@ -193,11 +207,10 @@ def assemble(
         r_cut=proto.r_list,
         margin=capacity_margin,
     )
-    wall_caps = {}
     if n_wall:
         wc, rows, kw = suggest_wall_capacity(fluid, walls.reshape(-1, dim), grid=grid,
                                              r_cut=proto.r_list)  # fmt: skip
-        wall_caps = dict(wall_cell_cap=wc, wall_rows=rows, kw_cap=kw)
+        wall_caps.update(wall_cell_cap=wc, wall_rows=rows, kw_cap=kw)
     rebuild = max(1, min(50, int(0.5 * skin / (max(v_scale, 1e-12) * dt))))
     config = proto.replace(
         dt=float(dt),

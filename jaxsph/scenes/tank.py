@@ -129,6 +129,32 @@ def wall_support(walls: np.ndarray, probe: np.ndarray, h: float, beta: float) ->
     return float(np.sum(w * r[:, 1] / r2) / beta)
 
 
+def obstacle_particles(block: Block, *, dx: float, planes, h: float) -> np.ndarray:
+    """The particles that fill an obstacle ``block`` (boundary.py, Adami et al. 2012):
+    the fluid's lattice inside it, continued through each mirror plane it stands on
+    by the kernel's reach 2h, as its mirror image would be, so that fluid near the
+    corner sees the obstacle's image beyond the plane too."""
+    lo, hi = np.array(block.lo, float), np.array(block.lo, float) + np.array(block.size)
+    layers = math.ceil(2.0 * h / dx)
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(hi))))
+    for axis, plane, side in planes:
+        if side > 0 and abs(lo[axis] - plane) <= tol:
+            lo[axis] -= layers * dx
+        elif side < 0 and abs(hi[axis] - plane) <= tol:
+            hi[axis] += layers * dx
+    counts = tuple(int(round(n)) for n in (hi - lo) / dx)
+    return lattice(counts, dx, origin=lo)
+
+
+def _outside(points: np.ndarray, obstacles) -> np.ndarray:
+    """The points not inside any of the obstacles (Block): water is cut out of them."""
+    keep = np.ones(len(points), bool)
+    for b in obstacles:
+        lo, hi = np.array(b.lo), np.array(b.lo) + np.array(b.size)
+        keep &= ~np.all((points > lo) & (points < hi), axis=1)
+    return points[keep]
+
+
 def _is_still(blocks, *, length: float, width: float, dim: int) -> bool:
     """One block on the bed from wall to wall (and across the width in 3D): a level
     layer, with no free face to collapse."""
@@ -177,6 +203,7 @@ def tank_scene(
     mirror_walls: bool = True,
     c0: float | None = None,
     meta: dict | None = None,
+    obstacles=(),
 ) -> Scene:
     """Blocks of water (``Block``) at rest in a tank ``length`` long (x), ``height``
     high (y) and, in 3D, ``width`` wide (z), all in m, on a lattice of spacing dx (m).
@@ -188,7 +215,10 @@ def tank_scene(
     constant K is chosen so that the wall particles alone would carry the deepest block
     on the bed. model, stabilise, physics_overrides: state.preset; params: Params
     overrides; dt: s (default: scenes.base.DT_FRACTION of the limit at rest, at most
-    1e-4 s). Densities start hydrostatic in each block.
+    1e-4 s). Densities start hydrostatic in each block. obstacles: ``Block`` boxes of
+    solid, each a whole number of dx, filled with particles whose pressure is
+    extrapolated from the fluid (boundary.py, Adami, Hu & Adams 2012), and cut out of
+    the blocks of water.
     """
     if dim not in (2, 3):
         raise ValueError(f"dim must be 2 or 3, not {dim}")
@@ -222,7 +252,7 @@ def tank_scene(
         planes += ((2, 0.0, 1), (2, width, -1))
         reach = 2.0 * h + 0.5 * dx
         z_span = (-reach, width + reach)
-    parts = [b.points(dx) for b in blocks]
+    parts = [_outside(b.points(dx), obstacles) for b in blocks]
     fluid = np.concatenate(parts)
     top = max(b.top for b in blocks)
     c0 = speed_of_sound(top) if c0 is None else float(c0)
@@ -265,6 +295,10 @@ def tank_scene(
         walls="mirror" if mirror_walls else "particles",
     )
     info.update(meta or {})
+    solids = None
+    if obstacles:
+        solids = np.concatenate([obstacle_particles(b, dx=dx, planes=planes, h=h)
+                                 for b in obstacles])  # fmt: skip
     return assemble(
         fluid=fluid,
         density=density,
@@ -284,4 +318,8 @@ def tank_scene(
         dtype=dtype,
         params=params,
         meta=info,
+        solids=solids,
+        obstacles=tuple(
+            (b.lo, tuple(a + s for a, s in zip(b.lo, b.size, strict=True))) for b in obstacles
+        ),  # fmt: skip
     )

@@ -1,0 +1,64 @@
+"""Obstacles: boxes of particles whose pressure is extrapolated from the fluid (Adami,
+Hu & Adams 2012). Still water around one stays at rest and keeps its hydrostatic
+pressure on the obstacle's top; a surge does not enter it.
+
+Measured (the shipped still tank, 10 particles across the depth H0 = 0.146 m, a box
+4 x 5 dx on the bed, `sph`, float64, to 0.3 s): max |v| / sqrt(g H0) = 1e-4, and the
+gauge on the box's top reads 708-716 Pa against rho0 g (H0 - 0.073 m) = 716 Pa (621-624
+Pa with the obstacle's particles left out of the gauge's sum). The 2D nx = 10 dam
+break against a box 3 x 5 dx at x = 2.5 L put 1-2 particles inside it from t = 0.35 s
+without the reflection out of the box (boundary.reflect_into_fluid_side), none with it.
+"""
+
+import numpy as np
+
+import jaxsph
+from jaxsph import casefile
+from jaxsph.driver import simulate
+from jaxsph.scenes.tank import Block, obstacle_particles
+
+BOX = "\n[[obstacle]]\nposition = [0.1168, 0.0]\nsize = [0.0584, 0.073]\n"
+
+
+def _case(name: str, *, particles: int, extra: str, model: str = "les"):
+    text = open(casefile.shipped()[name]).read()
+    text = text.replace("particles = 20", f"particles = {particles}")
+    text = text.replace('precision = "float32"', 'precision = "float64"')
+    text = text.replace('name = "les"', f'name = "{model}"')
+    return casefile.loads(text + extra, source=name)
+
+
+def test_obstacle_on_the_bed_continues_through_it():
+    dx = 0.0146
+    pts = obstacle_particles(Block(lo=(0.1168, 0.0), size=(0.0584, 0.073)), dx=dx,
+                             planes=((1, 0.0, 1),), h=1.3 * dx)  # fmt: skip
+    assert len(pts) == 4 * (5 + 3)  # 3 layers (2h) below the bed: the obstacle's image
+    np.testing.assert_allclose([pts[:, 1].min(), pts[:, 1].max()], [-2.5 * dx, 4.5 * dx])
+
+
+def test_still_water_around_an_obstacle_stays_at_rest(tmp_path):
+    scene = _case("hydrostatic_2d.toml", particles=10, extra=BOX, model="sph").scene()
+    c = scene.config
+    assert c.n_solid == 32 and c.n_fluid == 200 - 20  # the box is cut out of the water
+    writer = jaxsph.Writer(str(tmp_path / "run.h5"), scene=scene)
+    res = simulate(scene, t_end=0.2, save_every=0.1, writer=writer, keep_frames=True)
+    writer.close()
+    v_ref = np.sqrt(9.81 * 0.146)
+    for f in res.frames:
+        assert np.max(np.linalg.norm(f["velocity"], axis=1)) < 0.002 * v_ref, f["t"]
+    # "middle" stands on the box's top, 0.073 m under the surface.
+    p_top = res.gauges["middle"]
+    assert np.all(np.abs(p_top / (1000.0 * 9.81 * 0.073) - 1.0) < 0.02), p_top
+    run = jaxsph.read(str(tmp_path / "run.h5"))
+    assert np.sum(run.kind == 3) == 32 and np.sum(run.kind == 0) == 180
+
+
+def test_a_surge_does_not_enter_an_obstacle():
+    box = "\n[[obstacle]]\nposition = [0.365, 0.0]\nsize = [0.0438, 0.073]\n"
+    scene = _case("dam_break_2d.toml", particles=10, extra=box).scene()
+    res = simulate(scene, t_end=0.4, save_every=0.05, keep_frames=True)
+    lo, hi = np.array([0.365, 0.0]), np.array([0.365 + 0.0438, 0.073])
+    for f in res.frames:
+        inside = np.all((f["position"] > lo) & (f["position"] < hi), axis=1)
+        assert not inside.any(), f["t"]
+    assert res.front_x[-1] > hi[0]  # the surge went over the box
