@@ -563,6 +563,7 @@ def summary(res, *, precision: str) -> str:
     lines = [
         f"scene {m['scene']}  model {m['model']}  dim {c.dim}  {precision}",
         f"particles: {c.n_fluid} fluid, {c.n_wall} wall"
+        + (f", {c.n_solid} obstacle" if c.n_solid else "")
         + (f", {c.n_ghost} mirror-ghost slots" if c.n_ghost else ""),
         f"steps {res.n_steps} (dt {c.dt:.3g} s, t_end {res.t_end:.4g} s)",
         f"compile {res.compile_s:.2f} s, run {res.run_s:.2f} s, "

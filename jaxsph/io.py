@@ -79,7 +79,7 @@ def _config_row(config) -> np.ndarray:
 
 def scene_attrs(scene) -> dict:
     """The root attributes that describe ``scene``: its metadata (scene, model, H0, L,
-    tank size, walls), the Config constants (dim, dx, h, dt, g, particle counts, c0,
+    tank size, walls, and a case file's path and text), the Config constants (dim, dx, h, dt, g, particle counts, c0,
     rho0), every Params value (param_*) and Physics switch (physics_*), the precision
     and the package version."""
     import jaxsph
@@ -89,7 +89,7 @@ def scene_attrs(scene) -> dict:
                                 "tank_width", "walls", "case_file", "case_toml")
              if k in m}  # fmt: skip
     attrs.update({k: getattr(c, k) for k in ("dim", "dx", "h", "dt", "g", "n_fluid", "n_wall",
-                                              "c0", "rho0")})  # fmt: skip
+                                              "n_solid", "c0", "rho0")})  # fmt: skip
     attrs.update(precision=str(np.dtype(scene.dtype)), version=jaxsph.__version__)
     attrs.update({f"param_{k}": v for k, v in scene.params.as_dict().items()})
     attrs.update({f"physics_{k}": v for k, v in vars(c.physics).items()})
