@@ -62,3 +62,14 @@ def test_a_surge_does_not_enter_an_obstacle():
         inside = np.all((f["position"] > lo) & (f["position"] < hi), axis=1)
         assert not inside.any(), f["t"]
     assert res.front_x[-1] > hi[0]  # the surge went over the box
+
+
+def test_an_obstacle_neighbour_overflow_grows_its_capacity_by_name():
+    from jaxsph.driver import adapt
+    from jaxsph.neighbors import Overflow
+
+    box = "\n[[obstacle]]\nposition = [0.0973, 0.0]\nsize = [0.073, 0.073]\n"  # 3 x 3 dx
+    config = _case("hydrostatic_2d.toml", particles=6, extra=box).scene().config
+    grown, what = adapt(config, int(Overflow.SOLID_NEIGHBOR))
+    assert grown.ks_cap > config.ks_cap
+    assert what.startswith("SOLID_NEIGHBOR_OVERFLOW: obstacle-neighbour capacity")
