@@ -79,9 +79,9 @@ def _config_row(config) -> np.ndarray:
 
 def scene_attrs(scene) -> dict:
     """The root attributes that describe ``scene``: its metadata (scene, model, H0, L,
-    tank size, walls, and a case file's path and text), the Config constants (dim, dx, h, dt, g, particle counts, c0,
-    rho0), every Params value (param_*) and Physics switch (physics_*), the precision
-    and the package version."""
+    tank size, walls, and a case file's path and text), the Config constants (dim, dx,
+    h, dt, g, particle counts, c0, rho0), every Params value (param_*) and Physics
+    switch (physics_*), the precision and the package version."""
     import jaxsph
 
     c, m = scene.config, scene.meta
