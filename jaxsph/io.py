@@ -4,8 +4,11 @@ Layout (also in docs/output.md):
 
     /                 attributes: scene, model, dim, dx, h, dt, t_end, g, H0, L, tank size,
                       every Params value, n_fluid, n_wall, n_steps, compile_s, run_s,
-                      version, precision, and run_args (JSON: the command's options)
+                      version, precision, run_args (JSON: the command's options), and
+                      for a run from a case file case_toml (its text) and case_file
     /front/t, /front/x          surge-front history (s, m from the inner face of the left wall)
+    /gauges/NAME/t, value       each gauge's series at the front's times (s; Pa or m),
+                                attributes kind and position (jaxsph.gauges)
     /frames/t                   (F,) s
     /frames/position, velocity  (F, N, d) m, m/s, in the run's precision (f4 or f8)
     /frames/density, pressure   (F, N) kg/m^3, Pa, in the run's precision
@@ -13,7 +16,8 @@ Layout (also in docs/output.md):
     /frames/config              (F, 5 + images) the capacities and rebuild interval in
                                 force at each frame (columns: its attribute "columns")
     /frames/dt_ratios           (F, 3) largest dt / step limit so far (acoustic, force, viscous)
-    /particles/kind             (N,) 0 fluid, 1 wall (walls are appended after the fluid)
+    /particles/kind             (N,) 0 fluid, 1 wall, 3 obstacle (after the fluid, in
+                                that order)
 
 A frame is complete once /frames/t holds its time: its arrays are written and flushed
 first, its time last. The fluid rows of a complete frame, with its step and config
@@ -75,16 +79,17 @@ def _config_row(config) -> np.ndarray:
 
 def scene_attrs(scene) -> dict:
     """The root attributes that describe ``scene``: its metadata (scene, model, H0, L,
-    tank size, walls), the Config constants (dim, dx, h, dt, g, particle counts, c0,
-    rho0), every Params value (param_*) and Physics switch (physics_*), the precision
-    and the package version."""
+    tank size, walls, and a case file's path and text), the Config constants (dim, dx,
+    h, dt, g, particle counts, c0, rho0), every Params value (param_*) and Physics
+    switch (physics_*), the precision and the package version."""
     import jaxsph
 
     c, m = scene.config, scene.meta
     attrs = {k: m[k] for k in ("scene", "model", "H0", "L", "tank_length", "tank_height",
-                                "tank_width", "walls") if k in m}  # fmt: skip
+                                "tank_width", "walls", "case_file", "case_toml")
+             if k in m}  # fmt: skip
     attrs.update({k: getattr(c, k) for k in ("dim", "dx", "h", "dt", "g", "n_fluid", "n_wall",
-                                              "c0", "rho0")})  # fmt: skip
+                                              "n_solid", "c0", "rho0")})  # fmt: skip
     attrs.update(precision=str(np.dtype(scene.dtype)), version=jaxsph.__version__)
     attrs.update({f"param_{k}": v for k, v in scene.params.as_dict().items()})
     attrs.update({f"physics_{k}": v for k, v in vars(c.physics).items()})
@@ -104,12 +109,20 @@ class Writer:
         self.f = h5py.File(path, "w")
         for k, v in attrs.items():
             self.f.attrs[k] = v
-        kinds = boundary.point_kinds(c)[: c.n_fluid + c.n_wall]
+        kinds = boundary.point_kinds(c)
+        kinds = np.concatenate([kinds[: c.n_fluid + c.n_wall], kinds[c.solid_start :]])
         self.f.create_dataset("particles/kind", data=kinds.astype(np.int8))
         n, dtype = len(kinds), np.dtype(scene.dtype)
         mk = self.f.create_dataset
         mk("front/t", (0,), maxshape=(None,), dtype="f8", chunks=(1024,))
         mk("front/x", (0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+        self.gauge_names = [g.name for g in scene.gauges]
+        for g in scene.gauges:
+            for k in ("t", "value"):
+                mk(f"gauges/{g.name}/{k}", (0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+            group = self.f[f"gauges/{g.name}"]
+            group.attrs.update(kind=g.kind, position=np.asarray(g.position, float))
+            group.attrs.update({k: v for k, v in g.attrs().items() if v is not None})
         mk("frames/t", (0,), maxshape=(None,), dtype="f8", chunks=(64,))
         mk("frames/step", (0,), maxshape=(None,), dtype="i8", chunks=(64,))
         ncol = len(_config_row(c))
@@ -139,6 +152,7 @@ class Writer:
         self = cls.__new__(cls)
         c = scene.config
         self.path, self.dim = path, c.dim
+        self.gauge_names = [g.name for g in scene.gauges]
         try:
             self.f = h5py.File(path, "r+")
         except OSError as e:
@@ -147,8 +161,12 @@ class Writer:
         if "frames/step" not in f or "frames/config" not in f:
             self.close()
             raise ValueError(f"{path} holds no restart data (not written by jaxsph run)")
+        if sorted(f.get("gauges", {})) != sorted(self.gauge_names):
+            self.close()
+            raise ValueError(f"{path} does not record the gauges of this scene")
         pos = f["frames/position"]
-        if pos.shape[1:] != (c.n_fluid + c.n_wall, c.dim) or pos.dtype != np.dtype(scene.dtype):
+        n_points = c.n_fluid + c.n_wall + c.n_solid
+        if pos.shape[1:] != (n_points, c.dim) or pos.dtype != np.dtype(scene.dtype):
             self.close()
             raise ValueError(
                 f"{path} does not hold a run of this scene (particles or precision differ)"
@@ -177,11 +195,15 @@ class Writer:
             dt_ratios=f["frames/dt_ratios"][n - 1],
             front_t=f["front/t"][:],
             front_x=f["front/x"][:],
+            gauges=np.stack([f[f"gauges/{g}/value"][:] for g in self.gauge_names], axis=1)
+            if self.gauge_names
+            else None,
         )
         return self, restart
 
     def _cut_front(self, n: int) -> None:
-        for k in ("front/t", "front/x"):
+        series = [f"gauges/{g}/{k}" for g in self.gauge_names for k in ("t", "value")]
+        for k in ("front/t", "front/x", *series):
             self.f[k].resize(min(n, self.f[k].shape[0]), axis=0)
 
     def set_attrs(self, **attrs) -> None:
@@ -196,9 +218,14 @@ class Writer:
         ds.resize(n0 + values.shape[0], axis=0)
         ds[n0:] = values
 
-    def add_front(self, t, x) -> None:
+    def add_front(self, t, x, *, gauges=None) -> None:
+        """Append front samples: times t (M,) s, fronts x (M,) m and, where the scene
+        has gauges, their values (M, G) in the order of scene.gauges."""
         self._append(self.f["front/t"], t)
         self._append(self.f["front/x"], x)
+        for i, name in enumerate(self.gauge_names):
+            self._append(self.f[f"gauges/{name}/t"], t)
+            self._append(self.f[f"gauges/{name}/value"], np.asarray(gauges)[:, i])
         self.f.flush()
 
     def add_frame(
@@ -273,19 +300,33 @@ class Writer:
             self.f = None
 
 
+def _root_attr(path: str, name: str):
+    """The root attribute ``name`` of the HDF5 file ``path`` (None where it has none)."""
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            return f.attrs.get(name)
+    except OSError as e:
+        raise ValueError(f"cannot read {path}: {e}") from None
+
+
 def run_args(path: str) -> dict:
     """The command-line options a run was started with (the ``run_args`` attribute).
     Raises ValueError, naming the problem, when ``path`` is not such a file."""
     if not os.path.isfile(path):
         raise ValueError(f"no such file to resume: {path}")
-    try:
-        with h5py.File(path, "r", locking=False) as f:
-            text = f.attrs.get("run_args")
-    except OSError as e:
-        raise ValueError(f"cannot read {path}: {e}") from None
+    text = _root_attr(path, "run_args")
     if text is None:
         raise ValueError(f"{path} does not say how it was run (no run_args attribute)")
     return json.loads(text)
+
+
+def case_text(path: str) -> str:
+    """The case file's text that a run was set up from (the ``case_toml`` attribute).
+    Raises ValueError, naming the problem, when ``path`` holds none."""
+    text = _root_attr(path, "case_toml")
+    if text is None:
+        raise ValueError(f"{path} was not run from a case file (no case_toml attribute)")
+    return _plain(text)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,7 +337,8 @@ class Run:
     attrs: the file's attributes (scene, model, dim, dx, dt, params, ...), plain Python
     values; t: (F,) s; position, velocity: (F, N, d) m, m/s; density, pressure:
     (F, N) kg/m^3, Pa; kind: (N,) 0 fluid, 1 wall; step: (F,) steps taken;
-    front_t, front_x: the surge-front history (s, m from the left wall's inner face).
+    front_t, front_x: the surge-front history (s, m from the left wall's inner face);
+    gauges: {name: Gauge}, the gauges' series.
     """
 
     path: str
@@ -310,6 +352,13 @@ class Run:
     step: np.ndarray
     front_t: np.ndarray
     front_x: np.ndarray
+    gauges: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def case_toml(self) -> str | None:
+        """The full text of the case file the run was set up from (None: a built-in
+        scene run from its options)."""
+        return self.attrs.get("case_toml")
 
     @property
     def n_frames(self) -> int:
@@ -329,6 +378,28 @@ class Run:
     def frame(self, t: float) -> int:
         """The index of the frame nearest to time ``t`` (s)."""
         return int(np.argmin(np.abs(self.t - t)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Gauge:
+    """A gauge's series read back (Run.gauges): its kind ('pressure', 'height' or
+    'front'), position (d,) m (a front: the unit vector it runs along), times t (M,) s
+    and values (M,) in Pa or m; attrs: all its attributes."""
+
+    kind: str
+    position: np.ndarray
+    t: np.ndarray
+    value: np.ndarray
+    attrs: dict
+
+    @classmethod
+    def read(cls, group, *, t_last: float, dt: float) -> Gauge:
+        """The series in an HDF5 group, up to the last complete frame at t_last (s)."""
+        t = group["t"][:]
+        keep = t <= t_last + 0.5 * dt
+        attrs = {k: _plain(v) for k, v in group.attrs.items()}
+        return cls(kind=attrs["kind"], position=np.asarray(attrs["position"]), t=t[keep],
+                   value=group["value"][:][keep], attrs=attrs)  # fmt: skip
 
 
 def _plain(v):
@@ -355,7 +426,8 @@ def read(path: str) -> Run:
         n = len(t)
         arrays = {k: f[f"frames/{k}"][:n] for k in (*FRAME_ARRAYS, "step") if f"frames/{k}" in f}
         front_t = f["front/t"][:]
-        keep = front_t <= (t[-1] if n else -np.inf) + 0.5 * float(f.attrs.get("dt", 0.0))
+        dt = float(f.attrs.get("dt", 0.0))
+        keep = front_t <= (t[-1] if n else -np.inf) + 0.5 * dt
         return Run(
             path=path,
             attrs={k: _plain(v) for k, v in f.attrs.items()},
@@ -366,5 +438,9 @@ def read(path: str) -> Run:
             else np.round(t / float(f.attrs["dt"])).astype(np.int64),
             front_t=front_t[keep],
             front_x=f["front/x"][:][keep],
+            gauges={
+                name: Gauge.read(g, t_last=t[-1] if n else -np.inf, dt=dt)
+                for name, g in f.get("gauges", {}).items()
+            },  # fmt: skip
             **arrays,
         )
