@@ -223,14 +223,6 @@ def build_parser():
         help="gate delay t0 (s) of the --synthetic twin's data (default 0)",
     )
     f.add_argument(
-        "--members",
-        type=_count("members", minimum=1),
-        metavar="M",
-        default=8,
-        help="ensemble members (jittered realisations) of the likelihood fit (1 with "
-        "--method gradient and the front alone: the mean-square fit of one run)",
-    )
-    f.add_argument(
         "--jitter",
         type=_nonneg("jitter"),
         default=0.05,
@@ -251,20 +243,15 @@ def build_parser():
         help="scan: the ensemble likelihood on a C_S grid (t0 profiled), smoothed, with "
         "C_S +- sigma from it; gradient: gradient steps from --init-cs",
     )
-    f.add_argument(
-        "--scan",
-        type=_count("scan", minimum=3),
-        metavar="N",
-        default=9,
-        help="--method scan: C_S values evenly over its bounds",
-    )
-    f.add_argument(
-        "--refine",
-        type=_count("refine", minimum=0),
-        metavar="K",
-        default=11,
-        help="--method scan: then this many more across the bottom of that scan",
-    )
+    for name, minimum, metavar, default, text in (
+        ("members", 1, "M", 8, "ensemble members (jittered realisations) of the likelihood "
+         "fit (1 with --method gradient and the front alone: the mean-square fit of one run)"),
+        ("scan", 3, "N", 9, "--method scan: C_S values evenly over its bounds"),
+        ("refine", 0, "K", 11, "--method scan: then this many more across the bottom of that "
+         "scan"),
+    ):  # fmt: skip
+        f.add_argument(f"--{name}", type=_count(name, minimum=minimum), metavar=metavar,
+                       default=default, help=text)  # fmt: skip
     f.add_argument(
         "--plot", default=None, metavar="FILE.png", help="write a figure of the fit here"
     )
