@@ -138,6 +138,7 @@ def test_docs_worked_example_is_the_shipped_file():
     assert block == open(casefile.shipped()["martin_moyce_square_2d.toml"]).read()
 
 
+@pytest.mark.slow
 def test_square_column_file_starts_as_described():
     case = _shipped("martin_moyce_square_2d.toml", **{"particles =": "particles = 6"})
     scene = case.scene()

@@ -11,6 +11,7 @@ without the reflection out of the box (boundary.reflect_into_fluid_side), none w
 """
 
 import numpy as np
+import pytest
 
 import jaxsph
 from jaxsph import casefile
@@ -36,6 +37,7 @@ def test_obstacle_on_the_bed_continues_through_it():
     np.testing.assert_allclose([pts[:, 1].min(), pts[:, 1].max()], [-2.5 * dx, 4.5 * dx])
 
 
+@pytest.mark.slow
 def test_still_water_around_an_obstacle_stays_at_rest(tmp_path):
     scene = _case("hydrostatic_2d.toml", particles=10, extra=BOX, model="sph").scene()
     c = scene.config
@@ -53,6 +55,7 @@ def test_still_water_around_an_obstacle_stays_at_rest(tmp_path):
     assert np.sum(run.kind == 3) == 32 and np.sum(run.kind == 0) == 180
 
 
+@pytest.mark.slow
 def test_a_surge_does_not_enter_an_obstacle():
     box = "\n[[obstacle]]\nposition = [0.365, 0.0]\nsize = [0.0438, 0.073]\n"
     scene = _case("dam_break_2d.toml", particles=10, extra=box).scene()
