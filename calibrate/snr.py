@@ -114,6 +114,10 @@ def main(argv=None) -> int:
     p.add_argument("--t-max", type=float, default=None, help="window of ad-window (s)")
     p.add_argument("--smooth", type=float, default=0.02, help="S of the central estimator")
     a = p.parse_args(argv)
+    if argv is None:  # the command line: the members split over the cores
+        from jaxsph.cli import use_every_core
+
+        use_every_core()
     jax.config.update("jax_enable_x64", True)
     est = [e.strip() for e in a.estimators.split(",") if e.strip()]
     bad = [e for e in est if e not in ESTIMATORS]
