@@ -34,7 +34,7 @@ import jax.numpy as jnp
 
 from calibrate.front import Observer
 from calibrate.loss import CS2_FLOOR, Problem, minimise_t0
-from jaxsph.ensemble import ensemble_rollout, mean_var, replicate
+from jaxsph.ensemble import any_flags, ensemble_rollout, mean_var, replicate
 
 
 def observer(problem: Problem) -> Observer:
@@ -135,7 +135,7 @@ def make_nll(problem: Problem):
             t0 = best_t0(problem, t, hist)
         else:
             t0 = theta.get("t0", jnp.zeros((), hist[0].dtype))
-        flags = jnp.bitwise_or.reduce(flags) if flags.ndim else flags
+        flags = any_flags(flags) if flags.ndim else flags
         return nll_from_histories(problem, t, hist, t0), {"flags": flags, "t0": t0}
 
     return nll

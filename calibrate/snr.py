@@ -29,7 +29,7 @@ import numpy as np
 
 from calibrate.likelihood import best_t0, ensemble_histories, nll_from_histories
 from calibrate.loss import Problem
-from jaxsph.ensemble import replicate
+from jaxsph.ensemble import any_flags, replicate
 
 ESTIMATORS = ("ad", "ad-window", "central")
 
@@ -46,7 +46,7 @@ def _profiled_nll(problem: Problem):
     def g(cs, states):
         val, dval, flags = jax.jvp(lambda c: f(c, states), (cs,), (jnp.ones_like(cs),),
                                    has_aux=True)  # fmt: skip
-        return val, dval, jnp.bitwise_or.reduce(flags)
+        return val, dval, any_flags(flags)
 
     return jax.jit(g), jax.jit(lambda cs, states: f(cs, states)[0])
 

@@ -154,6 +154,15 @@ def run_ensemble(
     return EnsembleRun(t=t, observations=jax.tree.map(np.asarray, obs), flags=np.asarray(flags))
 
 
+def any_flags(flags):
+    """The bitwise OR of the members' overflow flags (M,), inside jit: one ``any`` per
+    bit, because XLA's CPU backend cannot compile an OR reduction over members split
+    across devices."""
+    flags = jnp.asarray(flags)
+    bits = [jnp.where(jnp.any((flags & (1 << b)) != 0), 1 << b, 0) for b in range(16)]
+    return sum(bits).astype(jnp.int32)
+
+
 def mean_var(values, axis: int = 0):
     """(mean, unbiased variance) over the member axis (ddof = 1; 0 for one member).
     Works on numpy and jax arrays; no square root, so it differentiates at zero spread."""

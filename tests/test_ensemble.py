@@ -116,6 +116,13 @@ for x, y in zip(a.observations, b.observations):
 assert np.std(a.observations[0][:, -1]) > 0
 out, _ = _compiled(sc.config, sc.params, states, sc.walls, n_blocks=12, observe=obs)
 assert len(out[0].sharding.device_set) == 2  # the members ran on both devices
+# The members' flags reduced inside the compiled call, as the likelihood's gradient
+# does: an OR over members split across the devices.
+from jaxsph.ensemble import any_flags, ensemble_rollout
+flagged = jax.jit(lambda s: any_flags(ensemble_rollout(sc.config, sc.params, s, sc.walls,
+                                                       n_blocks=4, observe=obs)[1]))
+assert int(flagged(states)) == 0
+assert int(jax.jit(any_flags)(np.asarray([0, 4, 1, 64], np.int32))) == 69
 print("ok")
 """
 
