@@ -318,3 +318,32 @@ def test_a_misfit_beyond_the_errors_widens_sigma_by_the_birge_factor():
     assert e4.cs == pytest.approx(e1.cs, abs=1e-6)
     assert e4.cs_std == pytest.approx(2 * e1.cs_std, rel=0.05)
     assert e4.t0_std == pytest.approx(2 * e1.t0_std, rel=0.05)
+
+
+@pytest.mark.slow
+def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
+    """The command line's default method end to end at nx = 5 (2 members, 3 + 3 C_S
+    values): C_S +- sigma inside the bounds, the Birge ratio of the Martin & Moyce
+    misfit (far above 1 at this resolution), the scanned profile; and the joint fit of
+    both datasets, one C_S and a t0 each."""
+    import json
+
+    from calibrate.cli import main
+
+    small = ["--nx", "5", "--dt", "2e-4", "--members", "2", "--scan", "3", "--refine", "3"]
+    out = tmp_path / "fit.json"
+    rc = main(["fit", *small, "--data", "martin-moyce-1952-n2", "--observables",
+               "front,height", "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["method"] == "scan" and 0 <= res["cs"] <= 0.4
+    assert 0 < res["cs_std"] < 0.4 and res["cs_mc"] >= 0 and res["birge"] > 1
+    assert len(res["profile"]["cs"]) >= 5 and res["t0_std"] > 0
+    joint = tmp_path / "joint.json"
+    rc = main(["fit", *small, "--data", "koshizuka-oka-1996,martin-moyce-1952-n2",
+               "--observables", "front,height", "--json", str(joint)])  # fmt: skip
+    assert rc == 0
+    both = json.loads(joint.read_text())
+    assert set(both["t0"]) == {"koshizuka-oka-1996", "martin-moyce-1952-n2"}
+    assert both["observables"] == [["front"], ["front", "height"]]
+    assert 0 < both["cs_std"] < 0.4 and both["birge"]["martin-moyce-1952-n2"] > 1
