@@ -18,9 +18,9 @@ Past the predictability horizon each run of the ensemble is a new draw, so the s
 NLL scatters about its trend by a few units (measured: about 2 at 2D nx = 10, 8
 members), as much as the rise that defines one sigma. ``scan_estimate`` therefore
 smooths the scan first: a polynomial least-squares fit to the points within
-SMOOTH_CUT of the lowest, its minimum the estimate, and the moments of exp(-NLL) over
-the fitted range (a flat prior on C_S) the uncertainty, with the Laplace value (its
-curvature at the minimum) beside it as the check and the Monte-Carlo error of the
+SMOOTH_CUT of the lowest, and the mean and spread of exp(-NLL) under it over the
+fitted range (a flat prior on C_S) the estimate and its uncertainty, with the Laplace
+value (the fit's curvature at its minimum) beside it as the check and the Monte-Carlo error of the
 estimate from the scan's scatter about the fit.
 ``horizon`` is the predictability horizon of the members' forward-mode derivatives.
 """
