@@ -215,6 +215,8 @@ class Case:
     save_every: float
     gauges: tuple = ()
     obstacles: tuple = ()
+    settle: bool = False
+    settle_seed: int = 0
 
     def fail(self, key: str, problem: str):
         raise CaseError(f"{self.source}: {key}: {problem}")
@@ -238,6 +240,13 @@ class Case:
         limit = min(stable_dt(scene.config, scene.params))
         if self.dt is not None and self.dt > limit:
             self.fail("time.dt", f"{self.dt:g} s is above the stability limit {limit:.3g} s")
+        if self.settle:
+            from jaxsph.packing import settle
+
+            try:
+                scene, _ = settle(scene, seed=self.settle_seed)
+            except ValueError as e:
+                self.fail("start.settle", str(e))
         try:
             return scene.with_gauges(*self.gauges)
         except ValueError as e:
@@ -321,13 +330,19 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     time.done(("t_end", "dt", "save_every"))
     n_fluid = sum(math.prod(b.counts(dx)) for b in blocks)
     gauges = _gauges(top, dim=dim, extent=extent, n_fluid=n_fluid)
-    top.done(("case", "tank", "fluid", "obstacle", "model", "resolution", "time", "gauges"))
+    start = top.sub("start")
+    settle = start.take("settle", _boolean, default=False)
+    settle_seed = start.take("seed", _integer(minimum=0), default=0)
+    start.done(("settle", "seed"))
+    top.done(("case", "tank", "fluid", "obstacle", "model", "resolution", "time", "gauges",
+              "start"))  # fmt: skip
     return Case(
         source=source, text=text, name=name, description=description, dim=dim,
         tank=(length, height, width), faces=faces, blocks=tuple(blocks),
         length_scale=length_scale, model=model, stabilise=stabilise, precision=precision,
         params=params, physics=physics, c0=c0, dx=dx, dt=dt, t_end=t_end,
-        save_every=save_every, gauges=gauges, obstacles=tuple(solids),
+        save_every=save_every, gauges=gauges, obstacles=tuple(solids), settle=settle,
+        settle_seed=settle_seed,
     )  # fmt: skip
 
 

@@ -324,6 +324,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="mirror: ghost pressure plus wall particles; particles: Monaghan-Kajtar wall "
         "particles alone",
     )
+    r.add_argument(
+        "--settle",
+        action="store_true",
+        help="hydrostatic only: start from a stable equilibrium (jaxsph.packing.settle) "
+        "instead of the square lattice, which leaves rest under its own weight "
+        "(docs/stability.md)",
+    )
+    r.add_argument(
+        "--settle-seed",
+        type=_count("settle-seed", minimum=0),
+        default=0,
+        metavar="S",
+        help="seed of the jitter that --settle starts from (default: 0)",
+    )
     r.add_argument("--out", metavar="FILE.h5", help="output HDF5 file (.h5 or .hdf5)")
     r.add_argument(
         "--resume",
@@ -439,9 +453,16 @@ def _scene_from_args(a):
     if nx < 2:
         raise UsageError(f"--nx must be at least 2, not {nx}")
     params = {k: v for k, v in (("cs", a.cs), ("eps", a.eps)) if v is not None}
+    if a.settle_seed != 0 and not a.settle:
+        raise UsageError("--settle-seed needs --settle")
+    if a.settle:
+        if a.scene != "hydrostatic":
+            raise UsageError(f"--settle needs water at rest (hydrostatic), not {a.scene}")
+        print("settling the water at rest (jaxsph.packing.settle) ...", flush=True)
     scene = SCENES[a.scene](
         dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
         mirror_walls=a.walls == "mirror", physics_overrides=overrides, stabilise=a.stabilise,
+        **(dict(settle=True, settle_seed=a.settle_seed) if a.settle else {}),
     )  # fmt: skip
     check_dt(scene, a.dt)
     if a.dt is not None:
@@ -487,8 +508,14 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
         f"settings: scene {m['scene']}, model {m['model']}, dim {c.dim}, nx {m['nx']:.6g}, "
         f"L {m['L']:g} m, dx {c.dx:.6g} m, dt {c.dt:.6g} s, t_end {t_end:g} s, "
         f"save_every {save_every:g} s, {scene.dtype}, walls {m['walls']}, "
-        f"wall_shear {c.physics.wall_shear}; params: {prm}"
+        f"wall_shear {c.physics.wall_shear}{_settled(m)}; params: {prm}"
     )
+
+
+def _settled(meta: dict) -> str:
+    s = meta.get("settled")
+    return "" if s is None else (f", settled (seed {s['seed']}, {s['iterations']} iterations, "
+                                 f"largest |dv/dt| {s['residual']:.1e} m/s^2)")  # fmt: skip
 
 
 #: Options of ``jaxsph run`` that are not part of what it computes: not stored in the

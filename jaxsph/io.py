@@ -79,7 +79,8 @@ def _config_row(config) -> np.ndarray:
 
 def scene_attrs(scene) -> dict:
     """The root attributes that describe ``scene``: its metadata (scene, model, H0, L,
-    tank size, walls, and a case file's path and text), the Config constants (dim, dx,
+    tank size, walls, a case file's path and text, and how the start was settled,
+    settled_*: jaxsph.packing.Settled), the Config constants (dim, dx,
     h, dt, g, particle counts, c0, rho0), every Params value (param_*) and Physics
     switch (physics_*), the precision and the package version."""
     import jaxsph
@@ -91,6 +92,7 @@ def scene_attrs(scene) -> dict:
     attrs.update({k: getattr(c, k) for k in ("dim", "dx", "h", "dt", "g", "n_fluid", "n_wall",
                                               "n_solid", "c0", "rho0")})  # fmt: skip
     attrs.update(precision=str(np.dtype(scene.dtype)), version=jaxsph.__version__)
+    attrs.update({f"settled_{k}": v for k, v in m.get("settled", {}).items()})
     attrs.update({f"param_{k}": v for k, v in scene.params.as_dict().items()})
     attrs.update({f"physics_{k}": v for k, v in vars(c.physics).items()})
     return attrs

@@ -41,10 +41,12 @@ PRECISIONS = ("float32", "float64")
 
 
 def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
-          t_end: float = 10.0, scene: dict | None = None) -> list[dict]:  # fmt: skip
+          t_end: float = 10.0, scene: dict | None = None,
+          settle_seeds: tuple = ()) -> list[dict]:  # fmt: skip
     """The matrix: still tanks (2D at each nx, and the 3D slab), then the dam breaks
     (2D nx = 20 and the 3D slab, `les`), for the given models and precisions. scene:
-    extra scene arguments of every case (stabilise, physics_overrides, params)."""
+    extra scene arguments of every case (stabilise, physics_overrides, params).
+    settle_seeds: each still tank starts settled (jaxsph.packing), once per seed."""
     out = []
     for prec in precisions:
         for model in models:
@@ -60,6 +62,10 @@ def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
             out.append(dict(kind="dam", dim=3, nx=20, model="les", precision=prec, t_end=t_end))
     if scene:
         out = [dict(c, scene=dict(scene)) for c in out]
+    if settle_seeds:
+        out = [dict(c, scene=dict(c.get("scene", {}), settle=True, settle_seed=k))
+               for c in out if c["kind"] == "still" for k in settle_seeds] + [
+               c for c in out if c["kind"] != "still"]  # fmt: skip
     return out
 
 
@@ -114,6 +120,8 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     sc = build(**kw, **case.get("scene", {}))
     c, m = sc.config, sc.meta
     row = dict(case, n_fluid=c.n_fluid, dt=c.dt, physics=vars(c.physics).copy())
+    if "settled" in m:
+        row["settled"] = m["settled"]
     t0 = time.perf_counter()
     try:
         res = simulate(sc, t_end=case["t_end"], save_every=frame_every, keep_frames=True,
@@ -155,6 +163,8 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
 def _variant(scene: dict) -> str:
     """A case's scene overrides in a few words ("default" for none)."""
     parts = ["stabilised"] if scene.get("stabilise") else []
+    if scene.get("settle"):
+        parts.append(f"settled (seed {scene.get('settle_seed', 0)})")
     parts += [f"{k}={v}" for k, v in {**scene.get("physics_overrides", {}),
                                       **scene.get("params", {})}.items()]  # fmt: skip
     return ", ".join(parts) or "paper"
@@ -244,6 +254,9 @@ def main(argv=None) -> int:
     p.add_argument("--t-end", type=float, default=10.0, help="simulated time per case (s)")
     p.add_argument("--frame-every", type=float, default=0.1, help="frame interval (s)")
     p.add_argument("--stabilise", action="store_true", help="xsph and les with the stabilisers")
+    p.add_argument("--settle", default=None, metavar="SEEDS",
+                   help="start each still tank settled (jaxsph.packing.settle), once per "
+                   "seed of this comma-separated list; --linear takes the first")  # fmt: skip
     p.add_argument(
         "--physics", default=None, help='Physics overrides as JSON, e.g. {"artificial": true}'
     )
@@ -256,16 +269,18 @@ def main(argv=None) -> int:
         models = tuple(a.models.split(","))
         precisions = tuple(a.precisions.split(","))
         kinds = set(a.kinds.split(","))
+        seeds = tuple(int(v) for v in a.settle.split(",")) if a.settle else ()
         scene = {"stabilise": a.stabilise}
         if a.physics:
             scene["physics_overrides"] = json.loads(a.physics)
         if a.params:
             scene["params"] = json.loads(a.params)
     except ValueError as e:
-        print(f"stability: --nx, --physics or --params is malformed: {e}", file=sys.stderr)
+        print(f"stability: --nx, --settle, --physics or --params is malformed: {e}",
+              file=sys.stderr)  # fmt: skip
         return 2
     bad = [x for x in models if x not in MODELS] + [x for x in precisions if x not in PRECISIONS]
-    bad += [k for k in kinds if k not in ("still", "dam")]
+    bad += [k for k in kinds if k not in ("still", "dam")] + [k for k in seeds if k < 0]
     if bad or not (a.t_end > 0 and a.frame_every > 0):
         print(f"stability: bad choice {bad or 't-end/frame-every'}", file=sys.stderr)
         return 2
@@ -277,10 +292,13 @@ def main(argv=None) -> int:
             print(f"stability: --linear takes nx up to {int(math.sqrt(MAX_UNKNOWNS / 10))} "
                   f"(at most {MAX_UNKNOWNS} unknowns), not {big}", file=sys.stderr)  # fmt: skip
             return 2
+        if seeds:
+            scene.update(settle=True, settle_seed=seeds[0])
         _write(a, linear_rows(nx=nx, models=models, scene=scene), linear_markdown)
         return 0
     todo = [c for c in cases(nx=nx, dim3=not a.no_3d, models=models, precisions=precisions,
-                             t_end=a.t_end, scene=scene) if c["kind"] in kinds]  # fmt: skip
+                             t_end=a.t_end, scene=scene, settle_seeds=seeds)
+            if c["kind"] in kinds]  # fmt: skip
     rows = []
     for case in todo:
         print(f"== {case}", flush=True)

@@ -119,7 +119,8 @@ class Physics:
 #: density diffusion. Without them the lattice of a tank at rest rearranges into
 #: particle-scale motion of 3-5 % of sqrt(g H0) within 1-2 s; with them it leaves rest
 #: later (3-9 s in 2D at nx = 10 and 20) but still does, and the dam-break front and
-#: the fitted C_S change (docs/stability.md). Off by default.
+#: the fitted C_S change (docs/stability.md). Off by default: a settled start
+#: (jaxsph.packing) removes the cause instead, without changing the equations.
 STABILISERS = {"artificial": True, "density_diffusion": "fourtakis"}
 #: The Params defaults that depend on the model: the artificial-viscosity coefficient of
 #: Monaghan's `sph` baseline, and the smaller one that stabilises `xsph` and `les`

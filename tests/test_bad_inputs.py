@@ -128,6 +128,12 @@ CASES = [
     (RUN[:2] + ["{tmp}/gauge_out.toml"], "gauges.p1.position: x = 0.9 m is outside the tank"),
     (RUN[:2] + ["{tmp}/gauge_count.toml"], "gauges.f.count: a quantile front needs 1 <= count"),
     (RUN[:2] + ["{tmp}/gauge_axis.toml"], "gauges.f.axis: must be one of 'x', 'y', not 'z'"),
+    (RUN[:2] + ["{tmp}/settle_kind.toml"], "start.settle: must be true or false, not an integer 1"),
+    (RUN[:2] + ["{tmp}/start_key.toml"], "start.jitter"),
+    # Settling needs water at rest.
+    (RUN + ["--settle"], "--settle needs water at rest (hydrostatic), not dam-break"),
+    (RUN[:2] + ["hydrostatic", "--settle-seed", "3"], "--settle-seed needs --settle"),
+    (RUN[:2] + ["hydrostatic", "--settle", "--settle-seed", "-1"], "must be at least 0, not -1"),
     # jaxsph gauges: the run file, and where its series go.
     (["jaxsph", "gauges", "{tmp}/none.h5"], "cannot read {tmp}/none.h5: no such file"),
     (["jaxsph", "gauges", "{tmp}"], "it is a folder, not a run file"),
@@ -198,6 +204,8 @@ _BAD_CASES = {
     "gauge_out": _after("t_end = 1.0", "[gauges.p1]\nkind = 'pressure'\nposition = [0.9, 0.1]"),
     "gauge_count": _after("t_end = 1.0", "[gauges.f]\nkind = 'front'\ndefinition = 'quantile'"),
     "gauge_axis": _after("t_end = 1.0", "[gauges.f]\nkind = 'front'\naxis = 'z'"),
+    "settle_kind": _after("t_end = 1.0", "[start]\nsettle = 1"),
+    "start_key": _after("t_end = 1.0", "[start]\njitter = 0.2"),
     "obstacle_out": _before("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.7]"),
 }
 

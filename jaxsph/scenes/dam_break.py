@@ -27,6 +27,8 @@ def _tank_factory(name: str, *, size, length, doc: str):
         params: dict | None = None,
         mirror_walls: bool = True,
         stabilise: bool = False,
+        settle: bool = False,
+        settle_seed: int = 0,
     ) -> Scene:
         if dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, not {dim}")
@@ -38,12 +40,17 @@ def _tank_factory(name: str, *, size, length, doc: str):
         dx = L / nx
         width = layers * dx if dim == 3 else 0.0
         block = Block(lo=(0.0,) * dim, size=size(L) + ((width,) if dim == 3 else ()))
-        return tank_scene(
+        scene = tank_scene(
             scene=name, dim=dim, model=model, dx=dx, length=length(L), height=4.0 * L,
             width=width, blocks=[block], length_scale=L, dt=dt, precision=precision,
             physics_overrides=physics_overrides, params=params, stabilise=stabilise,
             mirror_walls=mirror_walls, meta=dict(nx=nx),
         )  # fmt: skip
+        if settle:
+            from jaxsph.packing import settle as settle_scene
+
+            scene, _ = settle_scene(scene, seed=settle_seed)
+        return scene
 
     build.__name__ = build.__qualname__ = name.replace("-", "_")
     build.__doc__ = doc + _ARGS
@@ -55,6 +62,9 @@ _ARGS = """
     dim: 2, or 3 for a slab ``layers`` particles thick between perfect-slip planes.
     model: 'sph', 'xsph' or 'les' (state.preset); physics_overrides switch single terms;
     stabilise: xsph and les with the state.STABILISERS (not the paper's equations).
+    settle (still water only): start from the equilibrium that jaxsph.packing.settle
+    finds from the lattice jittered with seed ``settle_seed``, which stays at rest; the
+    square lattice itself is unstable under the load (docs/stability.md).
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
     the stability limit). precision: 'float32' or 'float64'. params: Params overrides.
     """

@@ -1,0 +1,249 @@
+"""A stable start for water at rest: the particles settled into an equilibrium.
+
+A square lattice under its own weight is a saddle of the discrete equations, not a
+minimum: ``jaxsph.modes.linear_modes`` finds static unstable modes on the bed that grow
+at 11/s (2D nx = 10) to 24/s (nx = 20), so a still tank started on the lattice leaves
+rest within seconds in every model (docs/stability.md). ``settle`` moves the particles
+to a nearby stable equilibrium before the run: it jitters the lattice (so that the
+descent leaves the saddle) and minimises the energy with FIRE, the fast inertial
+relaxation of Bitzek et al. (2006, Phys. Rev. Lett. 97, 170201), driven by the
+scene's own forces at rest.
+
+At rest only the conservative terms act: the pressure gradient (eq. 20), gravity and
+the wall forces. The viscous terms, the eddy viscosity, XSPH and density diffusion
+vanish or do not move particles, so the relaxation compiles none of them, and one
+settled packing serves every model. The densities follow the particles by the
+continuity equation (eq. 18) integrated along the relaxation path. With them the
+pressure force is the gradient of the potential plus elastic (Tait) energy, so the
+relaxation descends that energy and stops in a minimum, where the linearised
+equations have no static unstable mode. The result is an equilibrium of the discrete
+equations to ``tol``: the particles start at rest with the densities they settled to,
+and nothing seeds a departure.
+
+The relaxation runs in float64 from the scene's start and constants, and the packing
+is cast to the scene's precision. Packings are cached within a process by everything
+that decides them (the force config and wall constant, the start, the jitter, seed
+and tol), so the models of one tank share one relaxation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import boundary
+from jaxsph.integrate import neighbor_table
+from jaxsph.physics import rates
+from jaxsph.state import Config, Params, State
+
+# FIRE's constants (Bitzek et al. 2006, their recommended values): steps of descent
+# before the step may grow, its growth and cut factors, the start of the mixing
+# parameter alpha and its decay.
+FIRE_N_MIN = 5
+FIRE_GROW = 1.1
+FIRE_CUT = 0.5
+FIRE_ALPHA = 0.1
+FIRE_ALPHA_DECAY = 0.99
+#: [decision] The relaxation's largest step, over the scene's dt. The semi-implicit
+#: Euler step of the fastest acoustic mode is stable up to about 1.5 times the run's
+#: dt (0.85 of the acoustic limit); FIRE cuts its step whenever the power turns
+#: negative, so 4 is faster (2D nx = 6: 65,000 iterations against 160,000 at 2) and
+#: still converges.
+DT_MAX_OVER_DT = 4.0
+#: Iterations per neighbour table.
+CHUNK = 50
+#: Default residual (m/s^2): the largest |dv/dt| left at rest.
+TOL = 1e-6
+MAX_ITER = 400_000
+#: [decision] The largest |dv/dt| at the start, over g, of water that ``settle`` takes:
+#: the still tank's lattice starts at 0.06 g; a column with a free side (a dam break)
+#: starts far above g and would collapse rather than settle.
+MAX_START_RESIDUAL = 0.2
+
+#: [decision] A float32 scene continues the relaxation in float32, so that it starts
+#: from an equilibrium of the equations as float32 evaluates them, not from the
+#: float64 one rounded: at most POLISH_ITER iterations, stopping once the largest
+#: |dv/dt| has not fallen for POLISH_STALL chunks; the best state is kept.
+POLISH_ITER = 50_000
+POLISH_STALL = 20
+
+_CACHE: dict = {}
+
+
+class Settled(NamedTuple):
+    """What ``settle`` did: iterations, the largest |dv/dt| left at rest (m/s^2), the
+    jitter (in dx) and seed, and how far the particles' mean height fell (in dx)."""
+
+    iterations: int
+    residual: float
+    jitter: float
+    seed: int
+    mean_drop_dx: float
+
+
+def force_config(config: Config) -> Config:
+    """The config with only the forces that act at rest compiled: pressure, gravity and
+    the wall forces."""
+    ph = dataclasses.replace(config.physics, viscosity="none", visc_pairs="approaching",
+                             artificial=False,
+                             xsph=False, les=False, wall_friction=False, wall_shear=False,
+                             density_diffusion="none")  # fmt: skip
+    return config.replace(physics=ph)
+
+
+def _fire_chunk(config: Config, params, walls, carry, *, dt_max):
+    """CHUNK FIRE iterations with one neighbour table. carry: (x, v, rho, dt, alpha,
+    n_positive). Returns the new carry, the largest |dv/dt| at its end, the largest
+    displacement over the chunk and the table's flags."""
+    x0, _, rho0 = carry[:3]
+    table = neighbor_table(config, State(x0, jnp.zeros_like(x0), rho0), walls)
+
+    def acc_and_drho(x, v, rho):
+        r = rates(config, params, State(x, v, rho), walls, table)
+        return r.velocity, r.density
+
+    def body(c, _):
+        x, v, rho, dt, alpha, n_pos = c
+        # The force config has no velocity-dependent force: dv/dt does not see v.
+        a, _ = acc_and_drho(x, jnp.zeros_like(v), rho)
+        power = jnp.sum(a * v)
+        v_norm, a_norm = jnp.linalg.norm(v), jnp.linalg.norm(a)
+        downhill = power > 0
+        grow = downhill & (n_pos > FIRE_N_MIN)
+        v = jnp.where(downhill, (1 - alpha) * v + alpha * v_norm * a / (a_norm + 1e-300), 0.0)
+        dt = jnp.where(downhill, jnp.where(grow, jnp.minimum(dt * FIRE_GROW, dt_max), dt),
+                       dt * FIRE_CUT)  # fmt: skip
+        alpha = jnp.where(downhill, jnp.where(grow, alpha * FIRE_ALPHA_DECAY, alpha),
+                          FIRE_ALPHA)  # fmt: skip
+        n_pos = jnp.where(downhill, n_pos + 1, 0)
+        v = v + dt * a
+        # Continuity with the velocity the particles move at keeps rho consistent with
+        # the positions, so the force stays the gradient of one energy.
+        _, drho = acc_and_drho(x, v, rho)
+        s = State(x + dt * v, v, rho + dt * drho)
+        if config.planes or config.obstacles:
+            s = boundary.reflect_into_fluid_side(config, s)
+        return (s.position, s.velocity, s.density, dt, alpha, n_pos), None
+
+    carry, _ = jax.lax.scan(body, carry, None, length=CHUNK)
+    x, _, rho = carry[:3]
+    a, _ = acc_and_drho(x, jnp.zeros_like(x), rho)
+    residual = jnp.max(jnp.linalg.norm(a, axis=1))
+    moved = jnp.max(jnp.linalg.norm(x - x0, axis=1))
+    return carry, residual, moved, table.flags
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _residual(config: Config, params, walls, x, rho):
+    """The largest |dv/dt| (m/s^2) of the fluid at rest at (x, rho)."""
+    s = State(x, jnp.zeros_like(x), rho)
+    a = rates(config, params, s, walls, neighbor_table(config, s, walls)).velocity
+    return jnp.max(jnp.linalg.norm(a, axis=1))
+
+
+def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
+           max_iter: int = MAX_ITER, log=None):  # fmt: skip
+    """The scene with its fluid settled into a stable equilibrium, at rest.
+
+    jitter: the uniform random displacement (up to +-jitter dx in each component) of
+    the initial positions before the descent, seeded by ``seed``; 0 keeps the lattice,
+    which then settles into its unstable symmetric equilibrium. tol: stop when the
+    largest |dv/dt| is below it (m/s^2). log: a callable for progress lines.
+    Returns (scene, Settled); the scene's meta records the settling under "settled".
+    RuntimeError if the relaxation does not reach ``tol`` within ``max_iter``
+    iterations or its neighbour table overflows.
+    """
+    s = scene.state
+    if float(np.max(np.abs(np.asarray(s.velocity)))) != 0.0:
+        raise ValueError("settle needs water at rest: the scene's velocities must be 0")
+    if not jitter >= 0:
+        raise ValueError(f"jitter must be a number >= 0 (in dx), not {jitter}")
+    if not tol > 0:
+        raise ValueError(f"tol must be positive (m/s^2), not {tol}")
+    dtype = s.position.dtype
+    cfg = force_config(scene.config)
+    start = [np.asarray(a) for a in (s.position, s.density, scene.walls)]
+    # Only the wall force's constant acts at rest; it is taken in the scene's precision,
+    # so that the packing is an equilibrium of the scene's own equations.
+    prm = tuple(float(v) if k == "wall_k" else 0.0 for k, v in scene.params.as_dict().items())
+    key = (cfg, prm, *(a.tobytes() for a in start), float(jitter), int(seed), float(tol))
+    if key not in _CACHE:
+        _CACHE[key] = _relax(cfg, prm, *start, jitter=jitter, seed=seed, tol=tol,
+                             max_iter=max_iter, log=log)  # fmt: skip
+    x, rho, it, residual = _CACHE[key]
+    if dtype != np.float64:
+        pkey = (key, np.dtype(dtype).str)
+        if pkey not in _CACHE:
+            prm_s = Params(*(jnp.asarray(v, dtype) for v in prm))
+            _CACHE[pkey] = _fire(cfg, prm_s, jnp.asarray(scene.walls, dtype),
+                                 jnp.asarray(x, dtype), jnp.asarray(rho, dtype), tol=0.0,
+                                 max_iter=POLISH_ITER, stall=POLISH_STALL)  # fmt: skip
+        x, rho, extra, residual = _CACHE[pkey]
+        it += extra
+    drop = float(np.mean(np.asarray(s.position, float)[:, 1]) - np.mean(x[:, 1])) / cfg.dx
+    info = Settled(iterations=it, residual=residual, jitter=float(jitter), seed=int(seed),
+                   mean_drop_dx=drop)  # fmt: skip
+    state = State(jnp.asarray(x, dtype), jnp.zeros(x.shape, dtype), jnp.asarray(rho, dtype))
+    meta = dict(scene.meta, settled=info._asdict())
+    return dataclasses.replace(scene, state=state, meta=meta), info
+
+
+def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, log):
+    """FIRE from the start (x, rho, walls; prm the Params values) in float64:
+    (x, rho, iterations, residual) as numpy arrays and numbers."""
+    with jax.enable_x64(True):
+        f64 = jnp.float64
+        params = Params(*(jnp.asarray(v, f64) for v in prm))
+        walls = jnp.asarray(walls, f64)
+        x, rho = jnp.asarray(x, f64), jnp.asarray(rho, f64)
+        start = float(_residual(cfg, params, walls, x, rho))
+        if start > MAX_START_RESIDUAL * cfg.g:
+            raise ValueError(f"settle needs water near rest: the largest |dv/dt| at the start is "
+                             f"{start:.3g} m/s^2, above {MAX_START_RESIDUAL:g} g (a column with "
+                             "a free side collapses; it does not settle)")  # fmt: skip
+        key = jax.random.PRNGKey(seed)
+        x = x + jitter * cfg.dx * jax.random.uniform(key, x.shape, f64, -1.0, 1.0)
+        x, rho, it, residual = _fire(cfg, params, walls, x, rho, tol=tol, max_iter=max_iter,
+                                     log=log)  # fmt: skip
+        if residual >= tol:
+            raise RuntimeError(f"settle: the largest |dv/dt| is still {residual:.2e} m/s^2 "
+                               f"after {it} iterations (tol {tol:g})")  # fmt: skip
+        return x, rho, it, residual
+
+
+def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=None):
+    """FIRE iterations in the arrays' precision until the largest |dv/dt| is below tol,
+    for at most max_iter iterations, or (with ``stall``) until it has not fallen for
+    that many chunks. Returns the best (x, rho) seen as numpy arrays, the iterations
+    and that state's residual."""
+    dt0 = jnp.asarray(cfg.dt, x.dtype)
+    carry = (x, jnp.zeros_like(x), rho, dt0, jnp.asarray(FIRE_ALPHA, x.dtype), jnp.asarray(0))
+    chunk = jax.jit(lambda c: _fire_chunk(cfg, params, walls, c,
+                                          dt_max=DT_MAX_OVER_DT * cfg.dt))  # fmt: skip
+    half_skin = 0.5 * (cfg.r_list - 2.0 * cfg.h)
+    it, best, since = 0, (np.inf, x, rho), 0
+    while it < max_iter:
+        new, res, moved, flags = chunk(carry)
+        if int(flags):
+            raise RuntimeError(f"settle: the neighbour table overflowed (flags {int(flags)})")
+        if float(moved) > half_skin:  # a table went stale: redo the chunk, slower
+            x, v, r, dt, _, _ = carry
+            carry = (x, jnp.zeros_like(v), r, 0.5 * dt, jnp.asarray(FIRE_ALPHA, x.dtype),
+                     jnp.asarray(0))  # fmt: skip
+            continue
+        carry, it = new, it + CHUNK
+        residual = float(res)
+        if residual < best[0]:
+            best, since = (residual, carry[0], carry[2]), 0
+        else:
+            since += 1
+        if log is not None and it % (100 * CHUNK) == 0:
+            log(f"settle: {it} iterations, largest |dv/dt| {residual:.2e} m/s^2")
+        if residual < tol or (stall is not None and since >= stall):
+            break
+    return np.asarray(best[1]), np.asarray(best[2]), it, best[0]

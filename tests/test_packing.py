@@ -1,0 +1,81 @@
+"""A settled start (jaxsph.packing): an equilibrium that is stable, and stays at rest."""
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph.driver import simulate
+from jaxsph.modes import linear_modes
+from jaxsph.packing import settle
+from jaxsph.scenes import dam_break, hydrostatic
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model,bound", [("sph", 0.05), ("les", 0.2)])
+def test_settled_tank_is_an_equilibrium_without_a_static_unstable_mode(model, bound):
+    """On the square lattice the still tank has static modes growing at 9.0/s (`sph`)
+    and 6.5/s (`les`) at nx = 6. Settled, it is an equilibrium to 1e-6 m/s^2 with no
+    static unstable mode: `sph` is neutral (its fastest mode grows at 0.008/s), and in
+    `les` XSPH, which moves the particles with a velocity the continuity equation
+    does not see, leaves oscillating modes growing at 0.05/s (seeds 0 and 1: 0.046
+    and 0.107/s), at most 7-fold in 10 s."""
+    lattice = linear_modes(hydrostatic(nx=6, model=model, precision="float64"))
+    assert lattice.growth > 6.0 and lattice.eigenvalues[0].imag == 0.0
+    sc = hydrostatic(nx=6, model=model, precision="float64", settle=True)
+    assert float(jnp.max(jnp.abs(sc.state.velocity))) == 0.0
+    modes = linear_modes(sc)
+    assert modes.residual < 1e-6
+    assert modes.growth < bound
+    static = modes.eigenvalues[np.abs(modes.eigenvalues.imag) < 1e-6]
+    assert static.real.max() < 1e-3
+
+
+@pytest.mark.slow
+def test_settled_tank_stays_at_rest_for_10_s():
+    """The paper's `les` model from the settled start, 10 s (100,000 steps) at nx = 6:
+    the lattice leaves the 0.01 sqrt(g H0) bar within 2 s; settled, max |v| stays
+    below 1e-6 sqrt(g H0). (The bed pressure of a packing is a statistic of its
+    disorder, reported across seeds in docs/stability.md, not a bar for 72 particles.)"""
+    sc = hydrostatic(nx=6, model="les", precision="float64", settle=True)
+    res = simulate(sc, t_end=10.0, save_every=1.0, keep_frames=True)
+    assert res.frames[-1]["t"] == pytest.approx(10.0)
+    v_ref = math.sqrt(sc.config.g * sc.meta["H0"])
+    vmax = max(float(np.max(np.linalg.norm(f["velocity"], axis=1))) for f in res.frames)
+    assert vmax < 1e-6 * v_ref
+
+
+def test_settle_refuses_water_that_is_not_at_rest():
+    sc = hydrostatic(nx=4)
+    moving = dataclasses.replace(sc, state=sc.state._replace(velocity=sc.state.velocity + 0.1))
+    with pytest.raises(ValueError, match="velocities must be 0"):
+        settle(moving)
+    with pytest.raises(ValueError, match="jitter must be a number >= 0"):
+        settle(sc, jitter=-0.1)
+    with pytest.raises(ValueError, match="a column with a free side collapses"):
+        dam_break(nx=4, settle=True)
+
+
+def _case(name: str, particles: int, extra: str):
+    from jaxsph import casefile
+
+    text = open(casefile.shipped()[name]).read()
+    assert "particles = 20" in text
+    return casefile.loads(text.replace("particles = 20", f"particles = {particles}") + extra)
+
+
+def test_case_file_start_settle_is_the_settled_scene():
+    scene = _case("hydrostatic_2d.toml", 4, "\n[start]\nsettle = true\nseed = 2\n").scene()
+    ref = hydrostatic(nx=4, settle=True, settle_seed=2)
+    np.testing.assert_array_equal(scene.state.position, ref.state.position)
+    np.testing.assert_array_equal(scene.state.density, ref.state.density)
+    assert scene.meta["settled"]["seed"] == 2
+
+
+def test_case_file_refuses_to_settle_a_dam_break():
+    from jaxsph.casefile import CaseError
+
+    with pytest.raises(CaseError, match="start.settle: settle needs water near rest"):
+        _case("dam_break_2d.toml", 4, "\n[start]\nsettle = true\n").scene()
