@@ -68,7 +68,9 @@ MAX_START_RESIDUAL = 0.2
 #: [decision] A float32 scene continues the relaxation in float32, so that it starts
 #: from an equilibrium of the equations as float32 evaluates them, not from the
 #: float64 one rounded: at most POLISH_ITER iterations, stopping once the largest
-#: |dv/dt| has not fallen for POLISH_STALL chunks; the best state is kept.
+#: |dv/dt| has not fallen for POLISH_STALL chunks; the best state is kept. Without it
+#: the float32 `xsph` tank of nx = 10 started from seed 1's rounded float64 packing
+#: reached 0.14 sqrt(g H0) within 10 s; continued in float32 it stayed below 0.004.
 POLISH_ITER = 50_000
 POLISH_STALL = 20
 
