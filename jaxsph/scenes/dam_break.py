@@ -63,8 +63,9 @@ _ARGS = """
     model: 'sph', 'xsph' or 'les' (state.preset); physics_overrides switch single terms;
     stabilise: xsph and les with the state.STABILISERS (not the paper's equations).
     settle (still water only): start from the equilibrium that jaxsph.packing.settle
-    finds from the lattice jittered with seed ``settle_seed``, which stays at rest; the
-    square lattice itself is unstable under the load (docs/stability.md).
+    finds from the lattice jittered with seed ``settle_seed``, which stays at rest for
+    10 s in float64 (in float32 only in `sph`); the square lattice itself is unstable
+    under the load (docs/stability.md).
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
     the stability limit). precision: 'float32' or 'float64'. params: Params overrides.
     """
