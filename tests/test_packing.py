@@ -36,8 +36,8 @@ def test_settled_tank_is_an_equilibrium_without_a_static_unstable_mode(model, bo
 @pytest.mark.slow
 def test_settled_tank_stays_at_rest_for_10_s():
     """The paper's `les` model from the settled start, 10 s (100,000 steps) at nx = 6:
-    the lattice leaves the 0.01 sqrt(g H0) bar within 2 s; settled, max |v| stays
-    below 1e-6 sqrt(g H0). (The bed pressure of a packing is a statistic of its
+    on the lattice a static mode grows at 6.5/s there (e-folding in 0.15 s); settled,
+    max |v| stays below 1e-6 sqrt(g H0). (The bed pressure of a packing is a statistic of its
     disorder, reported across seeds in docs/stability.md, not a bar for 72 particles.)"""
     sc = hydrostatic(nx=6, model="les", precision="float64", settle=True)
     res = simulate(sc, t_end=10.0, save_every=1.0, keep_frames=True)
