@@ -41,12 +41,13 @@ PRECISIONS = ("float32", "float64")
 
 
 def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
-          t_end: float = 10.0, scene: dict | None = None,
-          settle_seeds: tuple = ()) -> list[dict]:  # fmt: skip
-    """The matrix: still tanks (2D at each nx, and the 3D slab), then the dam breaks
-    (2D nx = 20 and the 3D slab, `les`), for the given models and precisions. scene:
-    extra scene arguments of every case (stabilise, physics_overrides, params).
-    settle_seeds: each still tank starts settled (jaxsph.packing), once per seed."""
+          t_end: float = 10.0, scene: dict | None = None, settle_seeds: tuple = (),
+          dam_models=("les",)) -> list[dict]:  # fmt: skip
+    """The matrix: still tanks (2D at each nx, and the 3D slab) for the given models,
+    then the dam breaks (2D nx = 20 and the 3D slab) for dam_models, in each
+    precision. scene: extra scene arguments of every case (stabilise,
+    physics_overrides, params, dt). settle_seeds: each still tank starts settled
+    (jaxsph.packing), once per seed."""
     out = []
     for prec in precisions:
         for model in models:
@@ -57,9 +58,10 @@ def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
                 out.append(dict(kind="still", dim=3, nx=20, model=model, precision=prec,
                                 t_end=t_end))  # fmt: skip
     for prec in precisions:
-        out.append(dict(kind="dam", dim=2, nx=20, model="les", precision=prec, t_end=t_end))
-        if dim3:
-            out.append(dict(kind="dam", dim=3, nx=20, model="les", precision=prec, t_end=t_end))
+        for model in dam_models:
+            for dim in (2, 3) if dim3 else (2,):
+                out.append(dict(kind="dam", dim=dim, nx=20, model=model, precision=prec,
+                                t_end=t_end))  # fmt: skip
     if scene:
         out = [dict(c, scene=dict(scene)) for c in out]
     if settle_seeds:
@@ -163,6 +165,8 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
 def _variant(scene: dict) -> str:
     """A case's scene overrides in a few words ("default" for none)."""
     parts = ["stabilised"] if scene.get("stabilise") else []
+    if scene.get("dt"):
+        parts.append(f"dt={scene['dt']:g}")
     if scene.get("settle"):
         parts.append(f"settled (seed {scene.get('settle_seed', 0)})")
     parts += [f"{k}={v}" for k, v in {**scene.get("physics_overrides", {}),
@@ -244,6 +248,9 @@ def main(argv=None) -> int:
                                 description="Run the hard-case stability matrix.")  # fmt: skip
     p.add_argument("--nx", default="10,20,40", help="2D resolutions of the still tanks")
     p.add_argument("--models", default=",".join(MODELS), help="models of the still tanks")
+    p.add_argument("--dam-models", default="les", help="models of the dam breaks")
+    p.add_argument("--dt", type=float, default=None,
+                   help="time step of every case (s; default: the scene's)")  # fmt: skip
     p.add_argument("--precisions", default=",".join(PRECISIONS), help="precisions")
     p.add_argument("--kinds", default="still,dam", help="which cases: still, dam")
     p.add_argument("--no-3d", action="store_true", help="leave out the 3D slab")
@@ -267,10 +274,13 @@ def main(argv=None) -> int:
     try:
         nx = tuple(int(v) for v in a.nx.split(","))
         models = tuple(a.models.split(","))
+        dam_models = tuple(a.dam_models.split(","))
         precisions = tuple(a.precisions.split(","))
         kinds = set(a.kinds.split(","))
         seeds = tuple(int(v) for v in a.settle.split(",")) if a.settle else ()
         scene = {"stabilise": a.stabilise}
+        if a.dt is not None:
+            scene["dt"] = a.dt
         if a.physics:
             scene["physics_overrides"] = json.loads(a.physics)
         if a.params:
@@ -279,10 +289,11 @@ def main(argv=None) -> int:
         print(f"stability: --nx, --settle, --physics or --params is malformed: {e}",
               file=sys.stderr)  # fmt: skip
         return 2
-    bad = [x for x in models if x not in MODELS] + [x for x in precisions if x not in PRECISIONS]
+    bad = [x for x in models + dam_models if x not in MODELS]
+    bad += [x for x in precisions if x not in PRECISIONS]
     bad += [k for k in kinds if k not in ("still", "dam")] + [k for k in seeds if k < 0]
-    if bad or not (a.t_end > 0 and a.frame_every > 0):
-        print(f"stability: bad choice {bad or 't-end/frame-every'}", file=sys.stderr)
+    if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
+        print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
         return 2
     if a.linear:
         from jaxsph.modes import MAX_UNKNOWNS, unknowns
@@ -297,7 +308,8 @@ def main(argv=None) -> int:
         _write(a, linear_rows(nx=nx, models=models, scene=scene), linear_markdown)
         return 0
     todo = [c for c in cases(nx=nx, dim3=not a.no_3d, models=models, precisions=precisions,
-                             t_end=a.t_end, scene=scene, settle_seeds=seeds)
+                             t_end=a.t_end, scene=scene, settle_seeds=seeds,
+                             dam_models=dam_models)
             if c["kind"] in kinds]  # fmt: skip
     rows = []
     for case in todo:
