@@ -426,22 +426,24 @@ def read(path: str) -> Run:
     except OSError as e:  # h5py's message can span lines: keep it to one
         raise ValueError(f"cannot read {path}: {' '.join(str(e).split())}") from None
     with f:
-        if "frames/t" not in f:
-            raise ValueError(f"{path} is not a jaxsph run file (no /frames/t)")
+        need = ("frames/t", "front/t", "front/x", "particles/kind")
+        missing = [f"/{k}" for k in need if k not in f]
+        if "dt" not in f.attrs:
+            missing.append("dt attribute")
+        if missing:
+            raise ValueError(f"{path} is not a jaxsph run file (no {missing[0]})")
         t = f["frames/t"][:]
         n = len(t)
         arrays = {k: f[f"frames/{k}"][:n] for k in (*FRAME_ARRAYS, "step") if f"frames/{k}" in f}
         front_t = f["front/t"][:]
-        dt = float(f.attrs.get("dt", 0.0))
+        dt = float(f.attrs["dt"])
         keep = front_t <= (t[-1] if n else -np.inf) + 0.5 * dt
         return Run(
             path=path,
             attrs={k: _plain(v) for k, v in f.attrs.items()},
             t=t,
             kind=f["particles/kind"][:],
-            step=arrays.pop("step")
-            if "step" in arrays
-            else np.round(t / float(f.attrs["dt"])).astype(np.int64),
+            step=arrays.pop("step") if "step" in arrays else np.round(t / dt).astype(np.int64),
             front_t=front_t[keep],
             front_x=f["front/x"][:][keep],
             gauges={

@@ -4,6 +4,7 @@ file, and overflow flags that print their names."""
 import subprocess
 import sys
 
+import h5py
 import numpy as np
 import pytest
 
@@ -76,3 +77,13 @@ def test_read_returns_the_run_as_written(tiny_run):
 def test_read_of_a_missing_file_names_it(tmp_path):
     with pytest.raises(ValueError, match="cannot read"):
         jaxsph.read(str(tmp_path / "none.h5"))
+
+
+def test_read_of_a_file_without_a_front_names_what_is_missing(tmp_path):
+    path = tmp_path / "partial.h5"
+    with h5py.File(path, "w") as f:
+        f["frames/t"] = np.zeros(1)
+        f["particles/kind"] = np.zeros(3, np.int8)
+        f.attrs["dt"] = 1e-4
+    with pytest.raises(ValueError, match=r"not a jaxsph run file \(no /front/t\)"):
+        jaxsph.read(str(path))
