@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 
@@ -361,22 +360,13 @@ def _check_outputs(a) -> None:
     check_plot(getattr(a, "plot", None))
 
 
-def _strict(obj):
-    """obj with every NaN or infinite float as None, so the file is standard JSON (a
-    scan fit has no Hessian of the NLL, for one)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _strict(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_strict(v) for v in obj]
-    return obj
-
-
 def _write_json(path, obj):
+    """obj as standard JSON: a figure that is not finite (a scan fit has no Hessian of
+    the NLL, for one) is written as null."""
     if path:
-        with open(path, "w") as fh:
-            json.dump(_strict(obj), fh, indent=2, allow_nan=False)
+        from jaxsph.io import write_json
+
+        write_json(path, obj)
 
 
 def cmd_gradcheck(a) -> int:

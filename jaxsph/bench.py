@@ -420,9 +420,10 @@ def ensemble_main(a) -> int:
                           f"member-particle-steps/s, ratio {row['ratio']:.2f}",
                           flush=True)  # fmt: skip
                 if a.json:
-                    with open(a.json, "w") as fh:
-                        json.dump({"machine": mach, "command": f"jaxsph bench --members "
-                                   f"{a.members}", "rows": rows}, fh, indent=2)  # fmt: skip
+                    from jaxsph.io import write_json
+
+                    command = f"jaxsph bench --members {a.members}"
+                    write_json(a.json, {"machine": mach, "command": command, "rows": rows})
     return 0
 
 
@@ -527,8 +528,9 @@ def write(a, rows: list[dict], mach: dict, command: str) -> None:
     """(Re)write the JSON, Markdown and plot outputs from the rows so far."""
     good = [r for r in rows if "error" not in r and "skipped" not in r]
     if a.json:
-        with open(a.json, "w") as fh:
-            json.dump({"machine": mach, "command": command, "rows": rows}, fh, indent=2)
+        from jaxsph.io import write_json
+
+        write_json(a.json, {"machine": mach, "command": command, "rows": rows})
     if a.markdown:
         with open(a.markdown, "w") as fh:
             fh.write(markdown(rows, mach, command))

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 
 import h5py
@@ -452,3 +453,20 @@ def read(path: str) -> Run:
             },  # fmt: skip
             **arrays,
         )
+
+
+def strict_json(obj):
+    """obj with every NaN or infinite float as None, so that it is standard JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    return obj
+
+
+def write_json(path: str, obj, *, indent: int = 2) -> None:
+    """Write obj to path as standard JSON (NaN and infinities as null), replacing it."""
+    with open(path, "w") as fh:
+        json.dump(strict_json(obj), fh, indent=indent, allow_nan=False)

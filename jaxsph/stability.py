@@ -324,8 +324,9 @@ def main(argv=None) -> int:
 
 def _write(a, rows: list[dict], table) -> None:
     """The rows as JSON (--json) and as the Markdown ``table(rows)`` (--markdown)."""
-    with open(a.json, "w") as fh:
-        json.dump(rows, fh, indent=1)
+    from jaxsph.io import write_json
+
+    write_json(a.json, rows, indent=1)
     if a.markdown:
         with open(a.markdown, "w") as fh:
             fh.write(table(rows))

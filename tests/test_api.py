@@ -1,6 +1,7 @@
 """The public API: what ``jaxsph`` and ``calibrate`` export, the reader of a run's
 file, and overflow flags that print their names."""
 
+import json
 import subprocess
 import sys
 
@@ -87,3 +88,13 @@ def test_read_of_a_file_without_a_front_names_what_is_missing(tmp_path):
         f.attrs["dt"] = 1e-4
     with pytest.raises(ValueError, match=r"not a jaxsph run file \(no /front/t\)"):
         jaxsph.read(str(path))
+
+
+def test_json_outputs_are_standard_json_with_null_for_what_is_not_finite(tmp_path):
+    from jaxsph.io import write_json
+
+    path = tmp_path / "x.json"
+    write_json(str(path), {"a": [1.0, float("nan")], "b": (float("inf"), "s"), "c": 2})
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": [1.0, None], "b": [None, "s"], "c": 2}
