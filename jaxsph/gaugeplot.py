@@ -38,7 +38,7 @@ def write_csv(run, path: str) -> None:
     The gauges share the front's times in a run file."""
     names = list(run.gauges)
     t = run.gauges[names[0]].t
-    cols = [t] + [np.interp(t, run.gauges[n].t, run.gauges[n].value) for n in names]
+    cols = [t] + [run.gauges[n].value for n in names]
     head = ",".join(["t_s"] + [f"{n}_{UNITS.get(run.gauges[n].kind, '')}" for n in names])
     np.savetxt(path, np.column_stack(cols), delimiter=",", header=head, comments="", fmt="%.7g")
 
