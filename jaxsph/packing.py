@@ -31,7 +31,6 @@ and tol), so the models of one tank share one relaxation.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import NamedTuple
 
 import jax
@@ -136,18 +135,25 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max):
 
     carry, _ = jax.lax.scan(body, carry, None, length=CHUNK)
     x, _, rho = carry[:3]
-    a, _ = acc_and_drho(x, jnp.zeros_like(x), rho)
-    residual = jnp.max(jnp.linalg.norm(a, axis=1))
     moved = jnp.max(jnp.linalg.norm(x - x0, axis=1))
-    return carry, residual, moved, table.flags
+    return carry, _rest_residual(config, params, walls, x, rho, table), moved, table.flags
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _residual(config: Config, params, walls, x, rho):
-    """The largest |dv/dt| (m/s^2) of the fluid at rest at (x, rho)."""
+def _rest_residual(config: Config, params, walls, x, rho, table=None):
+    """The largest |dv/dt| (m/s^2) of the fluid at rest at (x, rho), with ``table``
+    (default: one built at x)."""
     s = State(x, jnp.zeros_like(x), rho)
-    a = rates(config, params, s, walls, neighbor_table(config, s, walls)).velocity
-    return jnp.max(jnp.linalg.norm(a, axis=1))
+    if table is None:
+        table = neighbor_table(config, s, walls)
+    return jnp.max(jnp.linalg.norm(rates(config, params, s, walls, table).velocity, axis=1))
+
+
+_residual = jax.jit(_rest_residual, static_argnums=0)
+
+
+def _fresh(x, rho, dt):
+    """A FIRE carry at (x, rho) at rest, with step dt and FIRE's initial mixing."""
+    return (x, jnp.zeros_like(x), rho, dt, jnp.asarray(FIRE_ALPHA, x.dtype), jnp.asarray(0))
 
 
 def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
@@ -225,8 +231,7 @@ def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=
     for at most max_iter iterations, or (with ``stall``) until it has not fallen for
     that many chunks. Returns the best (x, rho) seen as numpy arrays, the iterations
     and that state's residual."""
-    dt0 = jnp.asarray(cfg.dt, x.dtype)
-    carry = (x, jnp.zeros_like(x), rho, dt0, jnp.asarray(FIRE_ALPHA, x.dtype), jnp.asarray(0))
+    carry = _fresh(x, rho, jnp.asarray(cfg.dt, x.dtype))
     chunk = jax.jit(lambda c: _fire_chunk(cfg, params, walls, c,
                                           dt_max=DT_MAX_OVER_DT * cfg.dt))  # fmt: skip
     half_skin = 0.5 * (cfg.r_list - 2.0 * cfg.h)
@@ -236,9 +241,7 @@ def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=
         if int(flags):
             raise RuntimeError(f"settle: the neighbour table overflowed (flags {int(flags)})")
         if float(moved) > half_skin:  # a table went stale: redo the chunk, slower
-            x, v, r, dt, _, _ = carry
-            carry = (x, jnp.zeros_like(v), r, 0.5 * dt, jnp.asarray(FIRE_ALPHA, x.dtype),
-                     jnp.asarray(0))  # fmt: skip
+            carry = _fresh(carry[0], carry[2], 0.5 * carry[3])
             continue
         carry, it = new, it + CHUNK
         residual = float(res)
