@@ -503,7 +503,7 @@ def _model(t: _Table):
     checks = dict(
         viscosity=_choice(("pi", "morris", "none")),
         visc_pairs=_choice(("approaching", "all")),
-        density_diffusion=_choice(DENSITY_DIFFUSION),
+        density_diffusion=_choice(DENSITY_DIFFUSION), continuity=_choice(("particle", "xsph")),
         artificial=_boolean, xsph=_boolean, les=_boolean, wall_friction=_boolean,
         gravity=_boolean, wall_shear=_boolean,
     )  # fmt: skip

@@ -306,6 +306,8 @@ def rates(
         moving = pairs.valid & (table.index < config.solid_start) if config.n_solid else pairs.valid
         c_x = jnp.where(moving, params.eps * m * pairs.w / rho_bar, 0.0)
         dx = v_a - jnp.stack([jnp.sum(c_x * vi, axis=1) for vi in v_ab], axis=-1)
+    if ph.continuity == "xsph":
+        drho = drho + _xsph_continuity(config, state, walls, table, dx, v_ab, pairs, axis_name)
     if ph.gravity:
         acc = acc.at[:, 1].add(-config.g)
     out = Rates(position=dx, velocity=acc, density=drho)
@@ -314,6 +316,21 @@ def rates(
     acc_max = jnp.sqrt(jnp.max(jnp.sum(acc * acc, axis=-1)))
     nu_t_max = jnp.zeros_like(acc_max) if nu_t is None else jnp.max(nu_t).astype(acc.dtype)
     return out, Maxima(acc=acc_max, nu_t=nu_t_max)
+
+
+def _xsph_continuity(
+    config: Config, state: State, walls, table: Table, v_hat, v_ab: Vec, pairs: Pairs, axis_name
+):
+    """What Physics.continuity = 'xsph' adds to eq. 18's drho_a/dt: sum_b m (v_hat_ab -
+    v_ab) . grad W_ab, so that the density changes with the velocity v_hat (N, d) that
+    moves the particles. The ghosts carry their parents' v_hat, mirrored; the wall and
+    obstacle particles are at rest."""
+    v_all = v_hat if axis_name is None else jax.lax.all_gather(v_hat, axis_name, tiled=True)
+    moved = State(state.position, v_all, state.density)
+    _, vel, _ = boundary.extend(config, moved, walls, table.ghosts)
+    v_hat_b = _gather([vel[:, i] for i in range(config.dim)], table.index)
+    dv = tuple(a - b for a, b in zip(_minus(v_hat, v_hat_b), v_ab, strict=True))
+    return config.mass * jnp.sum(_dot(dv, pairs.grad_w), axis=1)
 
 
 def eddy_viscosity_field(config: Config, params: Params, state: State, walls, table: Table):

@@ -90,6 +90,11 @@ class Physics:
         ('fourtakis', delta = 0.1, with STABILISERS' artificial viscosity), which
         delays still water's departure from rest in `xsph` and `les`
         (docs/stability.md).
+    continuity: 'particle' (the paper: drho/dt from the particle velocity v) or
+        'xsph' (from the velocity the particles move at, XSPH's v_hat, so that the
+        density follows the positions; needs xsph). With 'particle' and XSPH the
+        density does not see all of the motion: after a dam break the `les` water
+        loses volume while its density stays at rho0 (docs/stability.md).
     """
 
     viscosity: str = "pi"
@@ -101,6 +106,7 @@ class Physics:
     gravity: bool = True
     wall_shear: bool = True
     density_diffusion: str = "none"
+    continuity: str = "particle"
 
     def __post_init__(self):
         if self.viscosity not in ("pi", "morris", "none"):
@@ -112,6 +118,10 @@ class Physics:
                 f"unknown density_diffusion {self.density_diffusion!r}; choose one of "
                 + ", ".join(DENSITY_DIFFUSION)
             )
+        if self.continuity not in ("particle", "xsph"):
+            raise ValueError(f"unknown continuity {self.continuity!r}; choose particle or xsph")
+        if self.continuity == "xsph" and not self.xsph:
+            raise ValueError("continuity 'xsph' uses the XSPH velocity: needs xsph")
 
 
 #: What ``preset(model, stabilise=True)`` adds to the paper's `xsph` and `les`
