@@ -35,6 +35,9 @@ P_BAR = 0.01  # |bed pressure / (rho0 g H0) - 1|
 #: A rise of the total energy between frames counts only above this fraction of the
 #: total: the rounding of float32 positions in the potential energy is about 1e-6 of it.
 ENERGY_TOL = 1e-5
+#: A dam break's water at its last frame: its mean height within this fraction of
+#: the same particles' lying flat at their initial spacing (flat_ratio).
+VOLUME_BAR = 0.02
 
 MODELS = ("sph", "xsph", "les")
 PRECISIONS = ("float32", "float64")
@@ -101,6 +104,15 @@ def bed_pressure(config, frame, *, H0: float, length: float) -> float:
     return float(p_bed / (config.rho0 * config.g * H0))
 
 
+def flat_ratio(config, meta, frame) -> float:
+    """The fluid's mean height over that of the same particles lying flat over the
+    tank's bed at their initial volume dx^d each: below 1, the water has shrunk (its
+    particles pack closer than their density says)."""
+    bed = meta["tank_length"] * (meta["tank_width"] if config.dim == 3 else 1.0)
+    flat = 0.5 * config.n_fluid * config.dx**config.dim / bed
+    return float(np.mean(np.asarray(frame["position"], float)[:, 1]) / flat)
+
+
 def outside(meta, frame, tol: float) -> int:
     """Particles outside the tank (beyond tol of a face; driver.outside_tank)."""
     from jaxsph.driver import outside_tank
@@ -158,7 +170,9 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     else:
         ke = e[:, 0]
         row["kinetic_end_over_peak"] = float(ke[-1] / max(ke.max(), 1e-300))
-        row["passed"] = bool(row["outside_max"] == 0 and not row["energy_rises"])
+        row["volume_end"] = flat_ratio(c, m, frames[-1])
+        row["passed"] = bool(row["outside_max"] == 0 and not row["energy_rises"]
+                             and abs(row["volume_end"] - 1.0) < VOLUME_BAR)  # fmt: skip
     return row
 
 
@@ -178,23 +192,26 @@ def markdown(rows: list[dict]) -> str:
     """The rows as a Markdown table."""
     head = (
         "| case | dim | nx | model | variant | precision | t_end (s) | steps | wall (s) | "
-        "max v / sqrt(gH0) | bed p error | outside | energy: largest rise / drop (J) | passed |"
+        "max v / sqrt(gH0) | bed p error | outside | energy: largest rise / drop (J) | "
+        "mean height / flat, end | passed |"
     )
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         variant = _variant(r.get("scene", {}))
         if r.get("error"):
             lines.append(f"| {r['kind']} | {r['dim']} | {r['nx']} | {r['model']} | {variant} | "
                          f"{r['precision']} | {r['t_end']:g} | - | {r['wall_s']:.0f} | "
-                         f"stopped: {r['error']} | | | | no |")  # fmt: skip
+                         f"stopped: {r['error']} | | | | | no |")  # fmt: skip
             continue
         pe = r.get("max_bed_pressure_error")
+        vol = r.get("volume_end")
         lines.append(
             f"| {r['kind']} | {r['dim']} | {r['nx']} | {r['model']} | {variant} | "
             f"{r['precision']} | {r['t_end']:g} | {r['steps']} | {r['wall_s']:.0f} | "
             f"{max(r['vmax_over_sqrt_gH0']):.2e} | {'-' if pe is None else f'{pe:.4f}'} | "
             f"{r['outside_max']} | {r['energy_largest_rise_J']:.3g} / "
-            f"{r['energy_drop_J']:.3g} | {'yes' if r['passed'] else 'NO'} |"
+            f"{r['energy_drop_J']:.3g} | {'-' if vol is None else f'{vol:.3f}'} | "
+            f"{'yes' if r['passed'] else 'NO'} |"
         )
     return "\n".join(lines) + "\n"
 

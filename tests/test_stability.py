@@ -10,8 +10,8 @@ default, does not stay at rest. The full matrix is ``python -m jaxsph.stability`
 import numpy as np
 import pytest
 
-from jaxsph.scenes import hydrostatic
-from jaxsph.stability import P_BAR, V_BAR, run_case, tait_energy
+from jaxsph.scenes import dam_break, hydrostatic
+from jaxsph.stability import P_BAR, V_BAR, flat_ratio, run_case, tait_energy
 
 
 def test_tait_energy_is_the_work_of_the_pressure():
@@ -25,6 +25,16 @@ def test_tait_energy_is_the_work_of_the_pressure():
     p = np.asarray(pressure(c, rho.astype(np.float64)), float)
     np.testing.assert_allclose(de, p / rho**2, rtol=1e-6, atol=1e-9)
     assert tait_energy(c, np.asarray([c.rho0]))[0] == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_flat_ratio_is_one_for_a_full_bed_and_four_for_the_column(dim):
+    """A tank filled to an even depth lies flat (1); the dam-break column, 2L high on a
+    bed 4L long, has its mean height L over the flat L / 4 (4)."""
+    for build, want in ((hydrostatic, 1.0), (dam_break, 4.0)):
+        sc = build(nx=4, dim=dim)
+        frame = {"position": np.asarray(sc.state.position)}
+        assert flat_ratio(sc.config, sc.meta, frame) == pytest.approx(want, rel=1e-6)
 
 
 @pytest.mark.slow
