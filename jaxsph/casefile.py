@@ -515,5 +515,7 @@ def _model(t: _Table):
     p.done(tuple(checks))
     if physics.get("wall_shear") and not physics.get("les", model == "les"):
         p.fail("acts on the eddy viscosity: needs model.name = 'les'", "wall_shear")
+    if physics.get("continuity") == "xsph" and not physics.get("xsph", model != "sph"):
+        p.fail("uses the XSPH velocity: needs model.name = 'xsph' or 'les'", "continuity")
     t.done(("name", "stabilise", "precision", "c0", *PARAMS, "physics"))
     return model, stabilise, precision, params, physics, c0

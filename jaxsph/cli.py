@@ -169,6 +169,14 @@ def add_model_args(p, *, precision: str) -> None:
         "(default: on for --model les with mirror walls)",
     )
     p.add_argument(
+        "--continuity",
+        choices=("particle", "xsph"),
+        default=None,
+        help="the velocity in the continuity equation: particle (the paper's) or xsph, "
+        "the one the particles move at, so that the density follows them (default: "
+        "particle; docs/stability.md)",
+    )
+    p.add_argument(
         "--precision", choices=PRECISIONS, default=precision, help="floating-point precision"
     )
 
@@ -188,11 +196,15 @@ def model_args(a, walls: str | None = None) -> dict | None:
     if a.wall_shear and (a.model != "les" or walls not in (None, "mirror")):
         need = "--model les" if walls is None else "--model les and --walls mirror"
         raise UsageError(f"--wall-shear acts on the eddy viscosity at mirror walls: needs {need}")
+    if a.continuity == "xsph" and a.model == "sph":
+        raise UsageError("--continuity xsph uses the XSPH velocity: needs --model xsph or les")
     if a.precision == "float64":
         import jax
 
         jax.config.update("jax_enable_x64", True)
-    return None if a.wall_shear is None else {"wall_shear": a.wall_shear}
+    overrides = {k: v for k, v in (("wall_shear", a.wall_shear), ("continuity", a.continuity))
+                 if v is not None}  # fmt: skip
+    return overrides or None
 
 
 def check_dt(scene, dt: float | None) -> None:

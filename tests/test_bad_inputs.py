@@ -79,6 +79,7 @@ CASES = [
     (FIT + ["--model", "sph"], "gradient is exactly zero"),
     (FIT + ["--model", "sph", "--params", "eps"], "no XSPH term"),
     (RUN + ["--model", "sph", "--wall-shear"], "--wall-shear acts on the eddy viscosity"),
+    (RUN + ["--model", "sph", "--continuity", "xsph"], "--continuity xsph uses the XSPH"),
     # Missing, unreadable and malformed data files.
     (FIT + ["--data", "{tmp}/missing.csv"], "not a file"),
     (FIT + ["--data", "{tmp}"], "is a folder, not a CSV file"),
@@ -120,6 +121,7 @@ CASES = [
     (RUN[:2] + ["{tmp}/width2d.toml"], "tank.width: only a 3D tank (dim = 3) has a width"),
     (RUN[:2] + ["{tmp}/save.toml"], "time.save_every: 2 s must not exceed time.t_end"),
     (RUN[:2] + ["{tmp}/shear.toml"], "model.physics.wall_shear: acts on the eddy viscosity"),
+    (RUN[:2] + ["{tmp}/continuity.toml"], "model.physics.continuity: uses the XSPH velocity"),
     (RUN[:2] + ["{tmp}/obstacles.toml"], "obstacle[1]: overlaps obstacle[0]"),
     (RUN[:2] + ["{tmp}/obstacle_dx.toml"], "obstacle[0].size: 0.05 m along x is 6.849 dx"),
     (RUN[:2] + ["{tmp}/obstacle_out.toml"], "obstacle[0]: spans y from 0 to 0.7 m, outside"),
@@ -194,6 +196,7 @@ _BAD_CASES = {
     "width2d": _after("height = 0.584", "width = 0.1"),
     "save": _after("t_end = 1.0", "save_every = 2.0"),
     "shear": ('name = "les"', 'name = "sph"\nphysics = { wall_shear = true }'),
+    "continuity": ('name = "les"', 'name = "sph"\nphysics = { continuity = "xsph" }'),
     "obstacles": _before(
         "[model]",
         "[[obstacle]]\nsize = [0.073, 0.073]\n[[obstacle]]\n"
