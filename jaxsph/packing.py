@@ -95,7 +95,7 @@ def force_config(config: Config) -> Config:
     ph = dataclasses.replace(config.physics, viscosity="none", visc_pairs="approaching",
                              artificial=False,
                              xsph=False, les=False, wall_friction=False, wall_shear=False,
-                             density_diffusion="none")  # fmt: skip
+                             density_diffusion="none", continuity="particle")  # fmt: skip
     return config.replace(physics=ph)
 
 

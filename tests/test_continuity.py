@@ -53,3 +53,16 @@ def test_density_rate_against_the_summed_density_moved_at_the_xsph_velocity(cont
 def test_xsph_continuity_needs_xsph():
     with pytest.raises(ValueError, match="needs xsph"):
         Physics(xsph=False, continuity="xsph")
+
+
+@pytest.mark.slow
+def test_dam_break_water_keeps_its_volume_for_10_s_with_xsph_continuity():
+    """2D `les`, nx = 10, float32, to 10 s: with continuity 'xsph' the settled water's
+    mean height is within 2 % of the same particles' lying flat (0.998 measured); with
+    the paper's continuity it ends 13 % low (0.870) while its density stays at rho0."""
+    from jaxsph.driver import simulate
+    from jaxsph.stability import flat_ratio
+
+    sc = dam_break(nx=10, physics_overrides={"continuity": "xsph"})
+    res = simulate(sc, t_end=10.0, save_every=5.0, keep_frames=True)
+    assert abs(flat_ratio(sc.config, sc.meta, res.frames[-1]) - 1.0) < 0.02
