@@ -520,7 +520,8 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
         f"settings: scene {m['scene']}, model {m['model']}, dim {c.dim}, nx {m['nx']:.6g}, "
         f"L {m['L']:g} m, dx {c.dx:.6g} m, dt {c.dt:.6g} s, t_end {t_end:g} s, "
         f"save_every {save_every:g} s, {scene.dtype}, walls {m['walls']}, "
-        f"wall_shear {c.physics.wall_shear}{_settled(m)}; params: {prm}"
+        f"wall_shear {c.physics.wall_shear}, continuity {c.physics.continuity}"
+        f"{_settled(m)}; params: {prm}"
     )
 
 
