@@ -108,7 +108,7 @@ def test_wall_shear_is_on_where_les_has_no_slip_faces():
         dam_break(nx=4, mirror_walls=False, physics_overrides={"wall_shear": True})
 
     def args(**kw):
-        base = dict(dim=2, model="les", precision="float32", wall_shear=None)
+        base = dict(dim=2, model="les", precision="float32", wall_shear=None, continuity=None)
         return argparse.Namespace(**{**base, **kw})
 
     assert model_args(args()) is None  # the scene's default
@@ -116,3 +116,6 @@ def test_wall_shear_is_on_where_les_has_no_slip_faces():
     assert model_args(args(model="sph", wall_shear=False)) == {"wall_shear": False}
     with pytest.raises(UsageError, match="--wall-shear"):
         model_args(args(model="xsph", wall_shear=True))
+    assert model_args(args(continuity="xsph")) == {"continuity": "xsph"}
+    with pytest.raises(UsageError, match="--continuity xsph"):
+        model_args(args(model="sph", continuity="xsph"))
