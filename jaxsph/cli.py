@@ -142,7 +142,7 @@ def check_plot(path: str | None, *, option: str = "--plot") -> None:
 def add_model_args(p, *, precision: str) -> None:
     """The options that choose the model, shared by ``jaxsph run`` and ``calibrate``;
     model_args checks them."""
-    from jaxsph.state import MODELS
+    from jaxsph.state import CONTINUITY, MODELS
 
     p.add_argument(
         "--dim", type=int, choices=(2, 3), default=2, help="2D, or 3D (the paper's slab)"
@@ -170,7 +170,7 @@ def add_model_args(p, *, precision: str) -> None:
     )
     p.add_argument(
         "--continuity",
-        choices=("particle", "xsph"),
+        choices=CONTINUITY,
         default=None,
         help="the velocity in the continuity equation: particle (the paper's) or xsph, "
         "the one the particles move at, so that the density follows them (default: "

@@ -271,11 +271,7 @@ def rates(
     x_a, v_a, rho_a, _, v_ab, rho_b, pr_b, vr, pairs = p
 
     # Every pair term is a coefficient times grad W, v_ab or r_ab, summed over partners.
-    # Continuity (eq. 18 without the density-correlation term), with raw velocities;
-    # the pressure gradient (eq. 20).
-    drho = m * jnp.sum(_dot(v_ab, pairs.grad_w), axis=1)
-    if ph.density_diffusion != "none":
-        drho = drho + density_diffusion(config, params, rho_a, rho_b, pairs)
+    # The pressure gradient (eq. 20).
     pr_a = pressure(config, rho_a) / rho_a**2
     c_grad = jnp.where(pairs.valid, -m * (pr_a[:, None] + pr_b), 0.0)
     c_vel = None
@@ -306,8 +302,13 @@ def rates(
         moving = pairs.valid & (table.index < config.solid_start) if config.n_solid else pairs.valid
         c_x = jnp.where(moving, params.eps * m * pairs.w / rho_bar, 0.0)
         dx = v_a - jnp.stack([jnp.sum(c_x * vi, axis=1) for vi in v_ab], axis=-1)
-    if ph.continuity == "xsph":
-        drho = drho + _xsph_continuity(config, state, walls, table, dx, v_ab, pairs, axis_name)
+    # Continuity (eq. 18 without the density-correlation term), with the raw velocities
+    # (the paper's) or with the XSPH ones that move the particles (Physics.continuity).
+    v_moved = v_ab if ph.continuity == "particle" else _xsph_pairs(config, state, walls,
+                                                                  table, dx, axis_name)  # fmt: skip
+    drho = m * jnp.sum(_dot(v_moved, pairs.grad_w), axis=1)
+    if ph.density_diffusion != "none":
+        drho = drho + density_diffusion(config, params, rho_a, rho_b, pairs)
     if ph.gravity:
         acc = acc.at[:, 1].add(-config.g)
     out = Rates(position=dx, velocity=acc, density=drho)
@@ -318,19 +319,15 @@ def rates(
     return out, Maxima(acc=acc_max, nu_t=nu_t_max)
 
 
-def _xsph_continuity(
-    config: Config, state: State, walls, table: Table, v_hat, v_ab: Vec, pairs: Pairs, axis_name
-):
-    """What Physics.continuity = 'xsph' adds to eq. 18's drho_a/dt: sum_b m (v_hat_ab -
-    v_ab) . grad W_ab, so that the density changes with the velocity v_hat (N, d) that
-    moves the particles. The ghosts carry their parents' v_hat, mirrored; the wall and
+def _xsph_pairs(config: Config, state: State, walls, table: Table, v_hat, axis_name) -> Vec:
+    """v_hat_a - v_hat_b over the table, for Physics.continuity = 'xsph': v_hat (N, d)
+    the XSPH velocity of the table's rows, all-gathered over ``axis_name`` where the
+    rows are a shard. The ghosts carry their parents' v_hat, mirrored; the wall and
     obstacle particles are at rest."""
     v_all = v_hat if axis_name is None else jax.lax.all_gather(v_hat, axis_name, tiled=True)
-    moved = State(state.position, v_all, state.density)
-    _, vel, _ = boundary.extend(config, moved, walls, table.ghosts)
-    v_hat_b = _gather([vel[:, i] for i in range(config.dim)], table.index)
-    dv = tuple(a - b for a, b in zip(_minus(v_hat, v_hat_b), v_ab, strict=True))
-    return config.mass * jnp.sum(_dot(dv, pairs.grad_w), axis=1)
+    _, vel, _ = boundary.extend(config, State(state.position, v_all, state.density), walls,
+                                table.ghosts)  # fmt: skip
+    return _minus(v_hat, _gather([vel[:, i] for i in range(config.dim)], table.index))
 
 
 def eddy_viscosity_field(config: Config, params: Params, state: State, walls, table: Table):

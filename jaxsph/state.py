@@ -22,6 +22,8 @@ import jax.numpy as jnp
 MODELS = ("sph", "xsph", "les")
 #: Physics.density_diffusion's forms.
 DENSITY_DIFFUSION = ("none", "molteni", "fourtakis")
+#: Physics.continuity's velocities.
+CONTINUITY = ("particle", "xsph")
 
 
 class State(NamedTuple):
@@ -118,7 +120,7 @@ class Physics:
                 f"unknown density_diffusion {self.density_diffusion!r}; choose one of "
                 + ", ".join(DENSITY_DIFFUSION)
             )
-        if self.continuity not in ("particle", "xsph"):
+        if self.continuity not in CONTINUITY:
             raise ValueError(f"unknown continuity {self.continuity!r}; choose particle or xsph")
         if self.continuity == "xsph" and not self.xsph:
             raise ValueError("continuity 'xsph' uses the XSPH velocity: needs xsph")
