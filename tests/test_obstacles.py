@@ -18,7 +18,7 @@ from jaxsph import casefile
 from jaxsph.driver import simulate
 from jaxsph.scenes.tank import Block, obstacle_particles
 
-BOX = "\n[[obstacle]]\nposition = [0.1168, 0.0]\nsize = [0.0584, 0.073]\n"
+BOX_TOML = "\n[[obstacle]]\nposition = [0.1168, 0.0]\nsize = [0.0584, 0.073]\n"
 
 
 def _case(name: str, *, particles: int, extra: str, model: str = "les"):
@@ -39,7 +39,7 @@ def test_obstacle_on_the_bed_continues_through_it():
 
 @pytest.mark.slow
 def test_still_water_around_an_obstacle_stays_at_rest(tmp_path):
-    scene = _case("hydrostatic_2d.toml", particles=10, extra=BOX, model="sph").scene()
+    scene = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML, model="sph").scene()
     c = scene.config
     assert c.n_solid == 32 and c.n_fluid == 200 - 20  # the box is cut out of the water
     writer = jaxsph.Writer(str(tmp_path / "run.h5"), scene=scene)
@@ -76,3 +76,60 @@ def test_an_obstacle_neighbour_overflow_grows_its_capacity_by_name():
     grown, what = adapt(config, int(Overflow.SOLID_NEIGHBOR))
     assert grown.ks_cap > config.ks_cap
     assert what.startswith("SOLID_NEIGHBOR_OVERFLOW: obstacle-neighbour capacity")
+
+
+def test_the_scene_builders_box_is_the_case_files():
+    """hydrostatic(obstacles=...) in units of L builds the case file's box (BOX_TOML):
+    the same obstacle particles and the same water cut out of it."""
+    from jaxsph.scenes import hydrostatic
+    from jaxsph.stability import BOX
+
+    built = hydrostatic(nx=10, model="sph", precision="float64", obstacles=BOX)
+    filed = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML, model="sph").scene()
+    assert built.config.n_solid == filed.config.n_solid == 32
+    assert built.config.n_fluid == filed.config.n_fluid == 180
+    np.testing.assert_allclose(
+        np.sort(np.asarray(built.state.position), axis=0),
+        np.sort(np.asarray(filed.state.position), axis=0),
+        atol=1e-12,
+    )
+
+
+@pytest.mark.parametrize("box, what", [
+    ((((0.8, 0.0), (0.45, 0.5)),), "whole number of dx"),
+    ((((1.8, 0.0), (0.4, 0.5)),), "inside the tank"),
+    ((((0.8, 0.0, 0.0), (0.4, 0.5)),), "2 numbers"),
+])  # fmt: skip
+def test_the_scene_builder_refuses_a_bad_box(box, what):
+    from jaxsph.scenes import hydrostatic
+
+    with pytest.raises(ValueError, match=what):
+        hydrostatic(nx=10, obstacles=box)
+
+
+def test_a_particle_inside_the_box_counts_as_outside():
+    from jaxsph.scenes import hydrostatic
+    from jaxsph.stability import BOX, outside
+
+    sc = hydrostatic(nx=10, obstacles=BOX)
+    x = np.asarray(sc.state.position, float).copy()
+    frame = {"position": x}
+    assert outside(sc.meta, frame, 0.0, sc.config.obstacles) == 0
+    x[0] = (0.14, 0.03)  # inside the box [0.1168, 0.1752] x [0, 0.073]
+    assert outside(sc.meta, frame, 0.0, sc.config.obstacles) == 1
+    assert outside(sc.meta, frame, 0.0) == 0  # the tank alone does not see it
+
+
+@pytest.mark.slow
+def test_settled_water_around_a_box_stays_at_rest_in_the_papers_les():
+    """The matrix's bars (docs/stability.md, `--box`) on the settled tank with the box,
+    float64, for 2 s of the paper's `les` equations (the matrix runs 10 s)."""
+    from jaxsph.stability import BOX, P_BAR, V_BAR, run_case
+
+    row = run_case(dict(kind="still", dim=2, nx=10, model="les", precision="float64",
+                        t_end=2.0, scene={"obstacles": BOX, "settle": True}),
+                   frame_every=0.5)  # fmt: skip
+    assert row["error"] is None
+    assert row["max_v"] < 0.01 * V_BAR, row["vmax_over_sqrt_gH0"]
+    assert row["max_bed_pressure_error"] < P_BAR
+    assert row["outside_max"] == 0

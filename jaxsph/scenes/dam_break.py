@@ -29,6 +29,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
         stabilise: bool = False,
         settle: bool = False,
         settle_seed: int = 0,
+        obstacles=(),
     ) -> Scene:
         if dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, not {dim}")
@@ -40,11 +41,13 @@ def _tank_factory(name: str, *, size, length, doc: str):
         dx = L / nx
         width = layers * dx if dim == 3 else 0.0
         block = Block(lo=(0.0,) * dim, size=size(L) + ((width,) if dim == 3 else ()))
+        tank = (length(L), 4.0 * L, width)[:dim]
+        solids = tuple(_obstacle(b, L=L, dx=dx, tank=tank) for b in obstacles)
         scene = tank_scene(
             scene=name, dim=dim, model=model, dx=dx, length=length(L), height=4.0 * L,
             width=width, blocks=[block], length_scale=L, dt=dt, precision=precision,
             physics_overrides=physics_overrides, params=params, stabilise=stabilise,
-            mirror_walls=mirror_walls, meta=dict(nx=nx),
+            mirror_walls=mirror_walls, meta=dict(nx=nx), obstacles=solids,
         )  # fmt: skip
         if settle:
             from jaxsph.packing import settle as settle_scene
@@ -55,6 +58,25 @@ def _tank_factory(name: str, *, size, length, doc: str):
     build.__name__ = build.__qualname__ = name.replace("-", "_")
     build.__doc__ = doc + _ARGS
     return build
+
+
+def _obstacle(box, *, L: float, dx: float, tank) -> Block:
+    """A (lower corner, size) pair in units of L as a Block in m; in 3D a 2D pair spans
+    the slab's width. ValueError unless each size is a whole, positive number of dx and
+    the box lies inside the tank (its extent ``tank``, m)."""
+    dim = len(tank)
+    lo, size = (tuple(float(v) * L for v in part) for part in box)
+    if dim == 3 and len(lo) == 2:
+        lo, size = lo + (0.0,), size + (tank[2],)
+    if len(lo) != dim or len(size) != dim:
+        raise ValueError(f"an obstacle needs a corner and a size of {dim} numbers, not {box}")
+    n = [s / dx for s in size]
+    if not all(k > 0.5 and abs(k - round(k)) < 1e-6 for k in n):
+        raise ValueError(f"an obstacle's size must be a whole number of dx, not {box} (in L)")
+    tol = 1e-9 * L
+    if any(a < -tol or a + s > t + tol for a, s, t in zip(lo, size, tank, strict=True)):
+        raise ValueError(f"an obstacle must lie inside the tank, not {box} (in L)")
+    return Block(lo=lo, size=size)
 
 
 _ARGS = """
@@ -68,6 +90,8 @@ _ARGS = """
     under the load (docs/stability.md).
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
     the stability limit). precision: 'float32' or 'float64'. params: Params overrides.
+    obstacles: solid boxes (docs/scenes.md#obstacles), each a (lower corner, size) pair
+    in units of L, each size a whole number of dx; the water is cut out of them.
     """
 
 dam_break = _tank_factory(
