@@ -40,6 +40,9 @@ ENERGY_TOL = 1e-5
 VOLUME_BAR = 0.02
 
 MODELS = ("sph", "xsph", "les")
+#: --box: the still tank's obstacle of docs/scenes.md, in units of L: a box 0.4 L long
+#: and 0.5 L high on the bed at x = 0.8 L, off the tank's middle (4 x 5 dx at nx = 10).
+BOX = (((0.8, 0.0), (0.4, 0.5)),)
 PRECISIONS = ("float32", "float64")
 
 
@@ -113,25 +116,55 @@ def flat_ratio(config, meta, frame) -> float:
     return float(np.mean(np.asarray(frame["position"], float)[:, 1]) / flat)
 
 
-def outside(meta, frame, tol: float) -> int:
-    """Particles outside the tank (beyond tol of a face; driver.outside_tank)."""
+def outside(meta, frame, tol: float, obstacles=()) -> int:
+    """Particles outside the tank (beyond tol of a face; driver.outside_tank) or inside
+    one of the obstacles ((lo, hi) boxes, Config.obstacles) by more than tol."""
     from jaxsph.driver import outside_tank
 
-    return int(outside_tank(meta, frame["position"], tol=tol).sum())
+    x = np.asarray(frame["position"], float)
+    out = outside_tank(meta, x, tol=tol)
+    for lo, hi in obstacles:
+        out |= np.all((x > np.asarray(lo) + tol) & (x < np.asarray(hi) - tol), axis=1)
+    return int(out.sum())
+
+
+def float64_state(scene):
+    """The scene with its positions and densities held in float64, its arithmetic in
+    its own precision (integrate.pc_step casts the state to the velocity's dtype): the
+    rounding of the state's updates, dt v and dt drho/dt, taken out of a float32 run.
+    Needs jax_enable_x64."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    if not jax.config.jax_enable_x64:
+        raise ValueError("a float64 state needs jax_enable_x64")
+    s = scene.state
+    wide = type(s)(jnp.asarray(s.position, jnp.float64), s.velocity,
+                   jnp.asarray(s.density, jnp.float64))  # fmt: skip
+    return dataclasses.replace(scene, state=wide)
 
 
 def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     """Run one case and return its row (the case's keys plus the measured figures)."""
     import jax
 
-    if case["precision"] == "float64":
+    if case["precision"] == "float64" or case.get("scene", {}).get("float64_state"):
         jax.config.update("jax_enable_x64", True)
     from jaxsph.driver import SimulationError, simulate
     from jaxsph.scenes import dam_break, hydrostatic
 
     build = hydrostatic if case["kind"] == "still" else dam_break
     kw = {k: case[k] for k in ("dim", "nx", "model", "precision")}
-    sc = build(**kw, **case.get("scene", {}))
+    scene_kw = dict(case.get("scene", {}))
+    wide = scene_kw.pop("float64_state", False)
+    try:
+        sc = build(**kw, **scene_kw)
+    except RuntimeError as e:  # a settled start that did not settle: a failed row
+        return dict(case, error=str(e), passed=False, wall_s=0.0)
+    if wide:
+        sc = float64_state(sc)
     c, m = sc.config, sc.meta
     row = dict(case, n_fluid=c.n_fluid, dt=c.dt, physics=vars(c.physics).copy())
     if "settled" in m:
@@ -152,7 +185,7 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     vmax = [float(np.max(np.linalg.norm(f["velocity"], axis=1))) / v_ref for f in frames]
     row["t"] = [f["t"] for f in frames]
     row["vmax_over_sqrt_gH0"] = vmax
-    row["outside_max"] = max(outside(m, f, 0.0) for f in frames)
+    row["outside_max"] = max(outside(m, f, 0.0, c.obstacles) for f in frames)
     e = np.asarray([energies(c, f) for f in frames])
     total = e.sum(axis=1)
     row["energy_J"] = {"kinetic": e[:, 0].tolist(), "potential": e[:, 1].tolist(),
@@ -181,6 +214,10 @@ def _variant(scene: dict) -> str:
     parts = ["stabilised"] if scene.get("stabilise") else []
     if scene.get("dt"):
         parts.append(f"dt={scene['dt']:g}")
+    if scene.get("obstacles"):
+        parts.append("box")
+    if scene.get("float64_state"):
+        parts.append("float64 state")
     if scene.get("settle"):
         parts.append(f"settled (seed {scene.get('settle_seed', 0)})")
     parts += [f"{k}={v}" for k, v in {**scene.get("physics_overrides", {}),
@@ -278,6 +315,15 @@ def main(argv=None) -> int:
     p.add_argument("--t-end", type=float, default=10.0, help="simulated time per case (s)")
     p.add_argument("--frame-every", type=float, default=0.1, help="frame interval (s)")
     p.add_argument("--stabilise", action="store_true", help="xsph and les with the stabilisers")
+    p.add_argument(
+        "--float64-state",
+        action="store_true",
+        help="hold positions and densities in float64 over the precision's "
+        "arithmetic (a diagnosis of float32 rounding; stability.float64_state)",
+    )
+    p.add_argument("--box", action="store_true",
+                   help="each still tank with a box on its bed (stability.BOX; nx a multiple "
+                   "of 10)")  # fmt: skip
     p.add_argument("--settle", default=None, metavar="SEEDS",
                    help="start each still tank settled (jaxsph.packing.settle), once per "
                    "seed of this comma-separated list; --linear takes the first")  # fmt: skip
@@ -296,6 +342,8 @@ def main(argv=None) -> int:
         kinds = set(a.kinds.split(","))
         seeds = tuple(int(v) for v in a.settle.split(",")) if a.settle else ()
         scene = {"stabilise": a.stabilise}
+        if a.float64_state:
+            scene["float64_state"] = True
         if a.dt is not None:
             scene["dt"] = a.dt
         if a.physics:
@@ -311,6 +359,9 @@ def main(argv=None) -> int:
     bad += [k for k in kinds if k not in ("still", "dam")] + [k for k in seeds if k < 0]
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
+        return 2
+    if a.linear and (a.float64_state or a.box):
+        print("stability: --linear takes neither --float64-state nor --box", file=sys.stderr)
         return 2
     if a.linear:
         from jaxsph.modes import MAX_UNKNOWNS, unknowns
@@ -328,6 +379,13 @@ def main(argv=None) -> int:
                              t_end=a.t_end, scene=scene, settle_seeds=seeds,
                              dam_models=dam_models)
             if c["kind"] in kinds]  # fmt: skip
+    if a.box:
+        if any(n % 10 for n in nx):
+            print(f"stability: --box needs each --nx a multiple of 10, not {a.nx}",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        todo = [dict(c, scene=dict(c.get("scene", {}), obstacles=BOX)) if c["kind"] == "still"
+                else c for c in todo]  # fmt: skip
     rows = []
     for case in todo:
         print(f"== {case}", flush=True)
