@@ -71,7 +71,7 @@ def _common(p):
         metavar="M",
         help="column width L (m) of a CSV dataset (default: the file's length_scale_m)",
     )
-    add_model_args(p, precision="float64")
+    add_model_args(p, precision="float64", precisions=("float32", "float64"))
     p.add_argument(
         "--nx",
         type=_count("nx", minimum=2),

@@ -17,6 +17,7 @@ import math
 import os
 import re
 
+from jaxsph.scenes.base import PRECISIONS, with_arithmetic
 from jaxsph.scenes.tank import FACES, FACES_2D, Block
 
 #: Values within this many dx of a whole number of dx are taken as that whole number
@@ -247,6 +248,7 @@ class Case:
                 scene, _ = settle(scene, seed=self.settle_seed)
             except ValueError as e:
                 self.fail("start.settle", str(e))
+        scene = with_arithmetic(scene, self.precision)  # a mixed scene settles in float64
         try:
             return scene.with_gauges(*self.gauges)
         except ValueError as e:
@@ -492,7 +494,7 @@ def _model(t: _Table):
 
     model = t.take("name", _choice(MODELS), default="les")
     stabilise = t.take("stabilise", _boolean, default=False)
-    precision = t.take("precision", _choice(("float32", "float64")), default="float32")
+    precision = t.take("precision", _choice(PRECISIONS), default="float32")
     c0 = t.take("c0", _number())
     params = {}
     for name in PARAMS:

@@ -15,7 +15,7 @@ import sys
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 3
 #: The enumerated choices the command lines accept (jaxsph.state.MODELS holds the models).
-PRECISIONS = ("float32", "float64")
+PRECISIONS = ("float32", "float64", "mixed")  # jaxsph.scenes.base.PRECISIONS
 WALLS = ("mirror", "particles")
 
 
@@ -139,7 +139,7 @@ def check_plot(path: str | None, *, option: str = "--plot") -> None:
     check_output(path, option=option, suffixes=kinds)
 
 
-def add_model_args(p, *, precision: str) -> None:
+def add_model_args(p, *, precision: str, precisions=PRECISIONS) -> None:
     """The options that choose the model, shared by ``jaxsph run`` and ``calibrate``;
     model_args checks them."""
     from jaxsph.state import CONTINUITY, MODELS
@@ -177,7 +177,16 @@ def add_model_args(p, *, precision: str) -> None:
         "particle; docs/stability.md)",
     )
     p.add_argument(
-        "--precision", choices=PRECISIONS, default=precision, help="floating-point precision"
+        "--precision",
+        choices=precisions,
+        default=precision,
+        help="floating-point precision"
+        + (
+            "; mixed: float32 arithmetic over positions and densities held in float64, so "
+            "that the small steps of water near rest are not rounded away (docs/stability.md)"
+            if "mixed" in precisions
+            else ""
+        ),
     )
 
 
@@ -192,13 +201,13 @@ def model_args(a, walls: str | None = None) -> dict | None:
     if a.model not in MODELS:
         raise UsageError(f"unknown model {a.model!r}; choose {', '.join(MODELS)}")
     if a.precision not in PRECISIONS:
-        raise UsageError(f"--precision must be float32 or float64, not {a.precision!r}")
+        raise UsageError(f"--precision must be one of {', '.join(PRECISIONS)}, not {a.precision!r}")
     if a.wall_shear and (a.model != "les" or walls not in (None, "mirror")):
         need = "--model les" if walls is None else "--model les and --walls mirror"
         raise UsageError(f"--wall-shear acts on the eddy viscosity at mirror walls: needs {need}")
     if a.continuity == "xsph" and a.model == "sph":
         raise UsageError("--continuity xsph uses the XSPH velocity: needs --model xsph or les")
-    if a.precision == "float64":
+    if a.precision in ("float64", "mixed"):
         import jax
 
         jax.config.update("jax_enable_x64", True)
@@ -502,7 +511,7 @@ def _scene_from_case(a):
         case = casefile.load(a.scene)
     else:
         case = casefile.loads(io.case_text(a.resume), source=a.scene)
-    if case.precision == "float64":
+    if case.precision in ("float64", "mixed"):
         import jax
 
         jax.config.update("jax_enable_x64", True)
@@ -519,7 +528,7 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
     return (
         f"settings: scene {m['scene']}, model {m['model']}, dim {c.dim}, nx {m['nx']:.6g}, "
         f"L {m['L']:g} m, dx {c.dx:.6g} m, dt {c.dt:.6g} s, t_end {t_end:g} s, "
-        f"save_every {save_every:g} s, {scene.dtype}, walls {m['walls']}, "
+        f"save_every {save_every:g} s, {m.get('precision', scene.dtype)}, walls {m['walls']}, "
         f"wall_shear {c.physics.wall_shear}, continuity {c.physics.continuity}"
         f"{_settled(m)}; params: {prm}"
     )

@@ -109,9 +109,9 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table, *
     axis = AXIS if _sharded(config) else None
 
     def rate(s, maxima=False):
-        # The arithmetic runs in the velocity's precision. A state may accumulate its
-        # positions and densities in float64 over float32 arithmetic (stability's
-        # --float64-state); for every scene's own state this cast does nothing.
+        # The arithmetic runs in the velocity's precision. Precision 'mixed' holds the
+        # positions and densities in float64 over float32 arithmetic
+        # (scenes.base.with_arithmetic); in the others this cast does nothing.
         s = State(s.position.astype(s.velocity.dtype), s.velocity,
                   s.density.astype(s.velocity.dtype))  # fmt: skip
         return rates(config, params, _full(config, s), walls, table, rows=s, axis_name=axis,

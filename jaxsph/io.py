@@ -10,7 +10,7 @@ Layout (also in docs/output.md):
     /gauges/NAME/t, value       each gauge's series at the front's times (s; Pa or m),
                                 attributes kind and position (jaxsph.gauges)
     /frames/t                   (F,) s
-    /frames/position, velocity  (F, N, d) m, m/s, in the run's precision (f4 or f8)
+    /frames/position, velocity  (F, N, d) m, m/s: f4, or f8 for float64 and mixed runs
     /frames/density, pressure   (F, N) kg/m^3, Pa, in the run's precision
     /frames/step                (F,) steps taken at each frame
     /frames/config              (F, 5 + images) the capacities and rebuild interval in
@@ -92,7 +92,8 @@ def scene_attrs(scene) -> dict:
              if k in m}  # fmt: skip
     attrs.update({k: getattr(c, k) for k in ("dim", "dx", "h", "dt", "g", "n_fluid", "n_wall",
                                               "n_solid", "c0", "rho0")})  # fmt: skip
-    attrs.update(precision=str(np.dtype(scene.dtype)), version=jaxsph.__version__)
+    attrs.update(precision=m.get("precision", str(np.dtype(scene.dtype))),
+                 version=jaxsph.__version__)  # fmt: skip
     attrs.update({f"settled_{k}": v for k, v in m.get("settled", {}).items()})
     attrs.update({f"param_{k}": v for k, v in scene.params.as_dict().items()})
     attrs.update({f"physics_{k}": v for k, v in vars(c.physics).items()})
@@ -169,7 +170,9 @@ class Writer:
             raise ValueError(f"{path} does not record the gauges of this scene")
         pos = f["frames/position"]
         n_points = c.n_fluid + c.n_wall + c.n_solid
-        if pos.shape[1:] != (n_points, c.dim) or pos.dtype != np.dtype(scene.dtype):
+        precision = scene.meta.get("precision", str(np.dtype(scene.dtype)))
+        if (pos.shape[1:] != (n_points, c.dim) or pos.dtype != np.dtype(scene.dtype)
+                or f.attrs.get("precision", precision) != precision):  # fmt: skip
             self.close()
             raise ValueError(
                 f"{path} does not hold a run of this scene (particles or precision differ)"
@@ -189,7 +192,10 @@ class Writer:
         row = f["frames/config"][n - 1]
         grown = dict(zip(CONFIG_COLUMNS, (int(v) for v in row), strict=False))
         config = c.replace(**grown, ghost_caps=tuple(int(v) for v in row[len(CONFIG_COLUMNS) :]))
-        state = State(*(jnp.asarray(f[f"frames/{k}"][n - 1, : c.n_fluid], scene.dtype)
+        # Each array in the scene's own dtype for it (precision 'mixed' holds the
+        # velocity in float32 under float64 positions and densities).
+        state = State(*(jnp.asarray(f[f"frames/{k}"][n - 1, : c.n_fluid],
+                                    getattr(scene.state, k).dtype)
                         for k in ("position", "velocity", "density")))  # fmt: skip
         restart = Restart(
             state=state,

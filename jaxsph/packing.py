@@ -198,7 +198,9 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     drop = float(np.mean(np.asarray(s.position, float)[:, 1]) - np.mean(x[:, 1])) / cfg.dx
     info = Settled(iterations=it, residual=residual, jitter=float(jitter), seed=int(seed),
                    mean_drop_dx=drop)  # fmt: skip
-    state = State(jnp.asarray(x, dtype), jnp.zeros(x.shape, dtype), jnp.asarray(rho, dtype))
+    # The velocity keeps the scene's dtype (float32 under a mixed scene's float64 state).
+    state = State(jnp.asarray(x, dtype), jnp.zeros(x.shape, s.velocity.dtype),
+                  jnp.asarray(rho, dtype))  # fmt: skip
     meta = dict(scene.meta, settled=info._asdict())
     return dataclasses.replace(scene, state=state, meta=meta), info
 

@@ -43,7 +43,7 @@ MODELS = ("sph", "xsph", "les")
 #: --box: the still tank's obstacle of docs/scenes.md, in units of L: a box 0.4 L long
 #: and 0.5 L high on the bed at x = 0.8 L, off the tank's middle (4 x 5 dx at nx = 10).
 BOX = (((0.8, 0.0), (0.4, 0.5)),)
-PRECISIONS = ("float32", "float64")
+PRECISIONS = ("float32", "float64")  # the default; --precisions also takes mixed
 
 
 def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
@@ -128,43 +128,21 @@ def outside(meta, frame, tol: float, obstacles=()) -> int:
     return int(out.sum())
 
 
-def float64_state(scene):
-    """The scene with its positions and densities held in float64, its arithmetic in
-    its own precision (integrate.pc_step casts the state to the velocity's dtype): the
-    rounding of the state's updates, dt v and dt drho/dt, taken out of a float32 run.
-    Needs jax_enable_x64."""
-    import dataclasses
-
-    import jax
-    import jax.numpy as jnp
-
-    if not jax.config.jax_enable_x64:
-        raise ValueError("a float64 state needs jax_enable_x64")
-    s = scene.state
-    wide = type(s)(jnp.asarray(s.position, jnp.float64), s.velocity,
-                   jnp.asarray(s.density, jnp.float64))  # fmt: skip
-    return dataclasses.replace(scene, state=wide)
-
-
 def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     """Run one case and return its row (the case's keys plus the measured figures)."""
     import jax
 
-    if case["precision"] == "float64" or case.get("scene", {}).get("float64_state"):
+    if case["precision"] in ("float64", "mixed"):
         jax.config.update("jax_enable_x64", True)
     from jaxsph.driver import SimulationError, simulate
     from jaxsph.scenes import dam_break, hydrostatic
 
     build = hydrostatic if case["kind"] == "still" else dam_break
     kw = {k: case[k] for k in ("dim", "nx", "model", "precision")}
-    scene_kw = dict(case.get("scene", {}))
-    wide = scene_kw.pop("float64_state", False)
     try:
-        sc = build(**kw, **scene_kw)
+        sc = build(**kw, **case.get("scene", {}))
     except RuntimeError as e:  # a settled start that did not settle: a failed row
         return dict(case, error=str(e), passed=False, wall_s=0.0)
-    if wide:
-        sc = float64_state(sc)
     c, m = sc.config, sc.meta
     row = dict(case, n_fluid=c.n_fluid, dt=c.dt, physics=vars(c.physics).copy())
     if "settled" in m:
@@ -216,8 +194,6 @@ def _variant(scene: dict) -> str:
         parts.append(f"dt={scene['dt']:g}")
     if scene.get("obstacles"):
         parts.append("box")
-    if scene.get("float64_state"):
-        parts.append("float64 state")
     if scene.get("settle"):
         parts.append(f"settled (seed {scene.get('settle_seed', 0)})")
     parts += [f"{k}={v}" for k, v in {**scene.get("physics_overrides", {}),
@@ -305,7 +281,8 @@ def main(argv=None) -> int:
     p.add_argument("--dam-models", default="les", help="models of the dam breaks")
     p.add_argument("--dt", type=float, default=None,
                    help="time step of every case (s; default: the scene's)")  # fmt: skip
-    p.add_argument("--precisions", default=",".join(PRECISIONS), help="precisions")
+    p.add_argument("--precisions", default=",".join(PRECISIONS),
+                   help="precisions: a comma list from float32, float64, mixed")  # fmt: skip
     p.add_argument("--kinds", default="still,dam", help="which cases: still, dam")
     p.add_argument("--no-3d", action="store_true", help="leave out the 3D slab")
     p.add_argument("--linear", action="store_true",
@@ -315,12 +292,6 @@ def main(argv=None) -> int:
     p.add_argument("--t-end", type=float, default=10.0, help="simulated time per case (s)")
     p.add_argument("--frame-every", type=float, default=0.1, help="frame interval (s)")
     p.add_argument("--stabilise", action="store_true", help="xsph and les with the stabilisers")
-    p.add_argument(
-        "--float64-state",
-        action="store_true",
-        help="hold positions and densities in float64 over the precision's "
-        "arithmetic (a diagnosis of float32 rounding; stability.float64_state)",
-    )
     p.add_argument("--box", action="store_true",
                    help="each still tank with a box on its bed (stability.BOX; nx a multiple "
                    "of 10)")  # fmt: skip
@@ -342,8 +313,6 @@ def main(argv=None) -> int:
         kinds = set(a.kinds.split(","))
         seeds = tuple(int(v) for v in a.settle.split(",")) if a.settle else ()
         scene = {"stabilise": a.stabilise}
-        if a.float64_state:
-            scene["float64_state"] = True
         if a.dt is not None:
             scene["dt"] = a.dt
         if a.physics:
@@ -355,13 +324,13 @@ def main(argv=None) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     bad = [x for x in models + dam_models if x not in MODELS]
-    bad += [x for x in precisions if x not in PRECISIONS]
+    bad += [x for x in precisions if x not in (*PRECISIONS, "mixed")]
     bad += [k for k in kinds if k not in ("still", "dam")] + [k for k in seeds if k < 0]
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
         return 2
-    if a.linear and (a.float64_state or a.box):
-        print("stability: --linear takes neither --float64-state nor --box", file=sys.stderr)
+    if a.linear and a.box:
+        print("stability: --linear does not take --box", file=sys.stderr)
         return 2
     if a.linear:
         from jaxsph.modes import MAX_UNKNOWNS, unknowns

@@ -9,6 +9,7 @@ import time
 
 import h5py
 import numpy as np
+import pytest
 
 import jaxsph
 
@@ -100,16 +101,21 @@ def test_resume_with_a_contradicting_option_is_refused(tmp_path, capsys):
     assert out.read_bytes() == before and not (tmp_path / "other.h5").exists()
 
 
-def test_resume_cuts_an_incomplete_frame_and_writes_it_again(tmp_path, capsys):
+@pytest.mark.parametrize("precision", ["float32", "mixed"])
+def test_resume_cuts_an_incomplete_frame_and_writes_it_again(tmp_path, capsys, precision):
     """A frame whose time is not in /frames/t is incomplete: resume drops its arrays and
-    the front points after the last complete frame, and computes them again."""
+    the front points after the last complete frame, and computes them again. A mixed
+    run resumes with its float64 positions and densities and float32 velocities."""
     from jaxsph.cli import main
 
     out = tmp_path / "run.h5"
     args = ["run", "dam-break", "--nx", "4", "--t-end", "0.02", "--save-every", "0.01",
-            "--out", str(out), "--no-progress"]  # fmt: skip
+            "--out", str(out), "--no-progress", "--precision", precision]  # fmt: skip
     assert main(args) == 0
     full = jaxsph.read(str(out))
+    with h5py.File(out, "r") as f:
+        assert f.attrs["precision"] == precision
+        assert f["frames/position"].dtype == (np.float64 if precision == "mixed" else np.float32)
     with h5py.File(out, "r+") as f:  # as if killed before the last frame's time was written
         f["frames/t"].resize(2, axis=0)
         f["frames/density"][2] = -1.0

@@ -63,13 +63,13 @@ def test_the_papers_les_model_leaves_rest():
 def test_float32_still_waters_departure_is_the_rounding_of_its_state():
     """float32 `les` from a settled start (nx = 10, seed 1) leaves rest at about 6e-4
     sqrt(g H0) by 1 s (float64: 2e-7). Holding its positions and densities in float64
-    over the same float32 arithmetic (stability.float64_state) keeps it near 4e-6: the
+    over the same float32 arithmetic (precision 'mixed') keeps it near 4e-6: the
     departure is the rounding of dt v and dt drho/dt into the state, not the float32
     forces (docs/stability.md)."""
     case = dict(kind="still", dim=2, nx=10, model="les", precision="float32", t_end=1.0,
                 scene={"settle": True, "settle_seed": 1})  # fmt: skip
     plain = run_case(case, frame_every=0.5)
-    wide = run_case(dict(case, scene=dict(case["scene"], float64_state=True)), frame_every=0.5)
+    wide = run_case(dict(case, precision="mixed"), frame_every=0.5)
     assert plain["error"] is None and wide["error"] is None
     assert plain["max_v"] > 3e-4, plain["vmax_over_sqrt_gH0"]
     assert wide["max_v"] < 2e-5, wide["vmax_over_sqrt_gH0"]

@@ -83,17 +83,43 @@ def shard(scene: Scene, n: int | None = None) -> Scene:
     return dataclasses.replace(scene, config=scene.config.replace(shards=n))
 
 
+#: float32, float64, or mixed: float32 arithmetic over positions and densities held in
+#: float64 (with_arithmetic).
+PRECISIONS = ("float32", "float64", "mixed")
+
+
 def check_dtype(precision: str):
-    """The jnp dtype for 'float32' / 'float64'; float64 needs jax_enable_x64."""
-    if precision == "float32":
-        return jnp.float32
-    if precision == "float64":
-        if not jax.config.jax_enable_x64:
-            raise ValueError(
-                "float64 needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first"
-            )
-        return jnp.float64
-    raise ValueError(f"precision must be float32 or float64, not {precision!r}")
+    """The jnp dtype a scene of ``precision`` (PRECISIONS) is built in: float32 for
+    'float32', float64 for 'float64' and for 'mixed', whose arithmetic is narrowed to
+    float32 once it is built (with_arithmetic). float64 and mixed need jax_enable_x64."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be float32, float64 or mixed, not {precision!r}")
+    if precision != "float32" and not jax.config.jax_enable_x64:
+        raise ValueError(
+            f"{precision} needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first"
+        )
+    return jnp.float32 if precision == "float32" else jnp.float64
+
+
+def with_arithmetic(scene: Scene, precision: str) -> Scene:
+    """The built scene with the arithmetic of ``precision``. For 'mixed' (a scene built,
+    and settled, in float64) the velocity, the walls and the parameters, and so every
+    pair sum, become float32 while the positions and densities stay float64
+    (integrate.pc_step evaluates the rates in the velocity's precision): a float32 step
+    adds dt v, about 1e-9 m in still water, to positions whose last digit is 3e-8 m, and
+    the float64 state keeps what float32 would round away (docs/stability.md). Other
+    precisions: the scene unchanged."""
+    if precision != "mixed":
+        return scene
+    f32 = jnp.float32
+    s = scene.state
+    return dataclasses.replace(
+        scene,
+        state=State(s.position, jnp.asarray(s.velocity, f32), s.density),
+        params=Params(*(jnp.asarray(v, f32) for v in scene.params)),
+        walls=jnp.asarray(scene.walls, f32),
+        meta=dict(scene.meta, precision="mixed"),
+    )
 
 
 def lattice(counts, dx: float, *, origin=None) -> np.ndarray:

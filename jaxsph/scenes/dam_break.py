@@ -3,7 +3,7 @@ the paper's tank (scenes.tank) with one block of water."""
 
 from __future__ import annotations
 
-from jaxsph.scenes.base import Scene
+from jaxsph.scenes.base import Scene, with_arithmetic
 from jaxsph.scenes.tank import Block, tank_scene
 
 KOSHIZUKA_L = 0.146  # m, column width of Koshizuka, Tamako & Oka (1995)
@@ -53,7 +53,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
             from jaxsph.packing import settle as settle_scene
 
             scene, _ = settle_scene(scene, seed=settle_seed)
-        return scene
+        return with_arithmetic(scene, precision)  # a mixed scene settles in float64
 
     build.__name__ = build.__qualname__ = name.replace("-", "_")
     build.__doc__ = doc + _ARGS
@@ -89,7 +89,9 @@ _ARGS = """
     10 s in float64 (in float32 only in `sph`); the square lattice itself is unstable
     under the load (docs/stability.md).
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
-    the stability limit). precision: 'float32' or 'float64'. params: Params overrides.
+    the stability limit). precision: 'float32', 'float64' or 'mixed' (float32
+    arithmetic over float64 positions and densities: base.with_arithmetic).
+    params: Params overrides.
     obstacles: solid boxes (docs/scenes.md#obstacles), each a (lower corner, size) pair
     in units of L, each size a whole number of dx; the water is cut out of them.
     """
