@@ -19,7 +19,8 @@ relaxation descends that energy and stops in a minimum, where the linearised
 equations have no static unstable mode. The result is an equilibrium of the discrete
 equations to ``tol``: the particles start at rest with the densities they settled to,
 and nothing seeds a departure. In float64 every model then stays at rest for 10 s
-(2D, nx = 10 and 20); in float32 the models with XSPH still leave rest
+(2D, nx = 10 and 20); in float32 the models with XSPH still leave rest, and precision
+'mixed' (float32 arithmetic over a float64 state, settled in float64) holds them
 (docs/stability.md).
 
 The relaxation runs in float64 from the scene's start and constants, and the packing
@@ -72,6 +73,8 @@ MAX_START_RESIDUAL = 0.2
 #: |dv/dt| has not fallen for POLISH_STALL chunks; the best state is kept. Without it
 #: the float32 `xsph` tank of nx = 10 started from seed 1's rounded float64 packing
 #: reached 0.14 sqrt(g H0) within 10 s; continued in float32 it stayed below 0.004.
+#: A mixed scene is settled as a float64 one (scenes.base.with_arithmetic) and keeps
+#: the float64 packing unrounded.
 POLISH_ITER = 50_000
 POLISH_STALL = 20
 

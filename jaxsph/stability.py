@@ -247,7 +247,7 @@ def linear_rows(*, nx, models, scene: dict | None = None) -> list[dict]:
             t0 = time.perf_counter()
             m = linear_modes(sc)
             dx = sc.config.dx
-            rows.append(dict(model=model, nx=n, growth=m.growth,
+            rows.append(dict(model=model, nx=n, variant=_variant(scene or {}), growth=m.growth,
                              frequency=float(abs(m.eigenvalues[0].imag)),
                              unstable=int(np.sum(m.eigenvalues.real > max(
                                  0.05 * m.growth, 1e-9 * sc.config.c0 / dx))),
@@ -329,8 +329,8 @@ def main(argv=None) -> int:
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
         return 2
-    if a.linear and a.box:
-        print("stability: --linear does not take --box", file=sys.stderr)
+    if a.box and any(n % 10 for n in nx):
+        print(f"stability: --box needs each --nx a multiple of 10, not {a.nx}", file=sys.stderr)
         return 2
     if a.linear:
         from jaxsph.modes import MAX_UNKNOWNS, unknowns
@@ -342,6 +342,8 @@ def main(argv=None) -> int:
             return 2
         if seeds:
             scene.update(settle=True, settle_seed=seeds[0])
+        if a.box:
+            scene.update(obstacles=BOX)
         _write(a, linear_rows(nx=nx, models=models, scene=scene), linear_markdown)
         return 0
     todo = [c for c in cases(nx=nx, dim3=not a.no_3d, models=models, precisions=precisions,
@@ -349,10 +351,6 @@ def main(argv=None) -> int:
                              dam_models=dam_models)
             if c["kind"] in kinds]  # fmt: skip
     if a.box:
-        if any(n % 10 for n in nx):
-            print(f"stability: --box needs each --nx a multiple of 10, not {a.nx}",
-                  file=sys.stderr)  # fmt: skip
-            return 2
         todo = [dict(c, scene=dict(c.get("scene", {}), obstacles=BOX)) if c["kind"] == "still"
                 else c for c in todo]  # fmt: skip
     rows = []

@@ -60,12 +60,12 @@ def test_the_papers_les_model_leaves_rest():
 
 
 @pytest.mark.slow
-def test_float32_still_waters_departure_is_the_rounding_of_its_state():
+def test_mixed_precision_holds_the_still_tank_that_float32_lets_go():
     """float32 `les` from a settled start (nx = 10, seed 1) leaves rest at about 6e-4
-    sqrt(g H0) by 1 s (float64: 2e-7). Holding its positions and densities in float64
-    over the same float32 arithmetic (precision 'mixed') keeps it near 4e-6: the
-    departure is the rounding of dt v and dt drho/dt into the state, not the float32
-    forces (docs/stability.md)."""
+    sqrt(g H0) by 1 s (float64: 2e-7): its steps, dt v ~ 1e-9 m, are rounded into
+    positions whose last digit is 3e-8 m. Precision 'mixed' (the same float32 pair sums
+    over float64 positions and densities, settled in float64) stays at 7e-6
+    (docs/stability.md)."""
     case = dict(kind="still", dim=2, nx=10, model="les", precision="float32", t_end=1.0,
                 scene={"settle": True, "settle_seed": 1})  # fmt: skip
     plain = run_case(case, frame_every=0.5)
