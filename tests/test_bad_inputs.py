@@ -47,6 +47,8 @@ CASES = [
     (FIT + ["--method", "scan", "--members", "1"], "--method scan fits --params cs or cs,t0"),
     (FIT + ["--params", "cs,eps"], "use --method gradient for eps"),
     (FIT + ["--method", "newton"], "--method: invalid choice: 'newton'"),
+    (FIT + ["--precision", "mixed"], "--precision: invalid choice: 'mixed'"),
+    (RUN + ["--precision", "half"], "--precision: invalid choice: 'half'"),
     (FIT + ["--nodes", "0"], "nodes must be at least 1, not 0"),
     (FIT + ["--decay", "2"], "--decay must be at most 1"),
     (FIT + ["--init-cs", "0.9"], "--init-cs 0.9 is outside [0.0, 0.4]"),
