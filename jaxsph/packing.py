@@ -19,9 +19,9 @@ relaxation descends that energy and stops in a minimum, where the linearised
 equations have no static unstable mode. The result is an equilibrium of the discrete
 equations to ``tol``: the particles start at rest with the densities they settled to,
 and nothing seeds a departure. In float64 every model then stays at rest for 10 s
-(2D, nx = 10 and 20); in float32 the models with XSPH still leave rest, and precision
-'mixed' (float32 arithmetic over a float64 state, settled in float64) holds them
-(docs/stability.md).
+(2D, nx = 10 and 20); in float32 the models with XSPH still leave rest. Precision
+'mixed' (float32 arithmetic over a float64 state, settled in float64) holds them at
+nx = 10, and not `les` at nx = 20 (docs/stability.md).
 
 The relaxation runs in float64 from the scene's start and constants, and the packing
 is cast to the scene's precision. Packings are cached within a process by everything
