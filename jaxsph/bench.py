@@ -118,10 +118,9 @@ def run_row(spec: dict) -> dict:
     """One row, in this process: returns the measured figures."""
     import resource
 
-    import jax
+    from jaxsph.scenes.base import enable_precision
 
-    if spec["precision"] == "float64":
-        jax.config.update("jax_enable_x64", True)
+    enable_precision(spec["precision"])
     import numpy as np
 
     from jaxsph import boundary
@@ -354,8 +353,9 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
     import jax
     import numpy as np
 
-    if precision == "float64":
-        jax.config.update("jax_enable_x64", True)
+    from jaxsph.scenes.base import enable_precision
+
+    enable_precision(precision)
     from jaxsph.ensemble import replicate, run_ensemble
     from jaxsph.integrate import rollout
     from jaxsph.observables import Observer

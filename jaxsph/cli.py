@@ -12,10 +12,12 @@ import math
 import os
 import sys
 
+from jaxsph.scenes.base import PRECISIONS, enable_precision
+
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 3
-#: The enumerated choices the command lines accept (jaxsph.state.MODELS holds the models).
-PRECISIONS = ("float32", "float64", "mixed")  # jaxsph.scenes.base.PRECISIONS
+#: The walls the command lines accept (jaxsph.state.MODELS holds the models,
+#: jaxsph.scenes.base.PRECISIONS the precisions).
 WALLS = ("mirror", "particles")
 
 
@@ -207,10 +209,7 @@ def model_args(a, walls: str | None = None) -> dict | None:
         raise UsageError(f"--wall-shear acts on the eddy viscosity at mirror walls: needs {need}")
     if a.continuity == "xsph" and a.model == "sph":
         raise UsageError("--continuity xsph uses the XSPH velocity: needs --model xsph or les")
-    if a.precision in ("float64", "mixed"):
-        import jax
-
-        jax.config.update("jax_enable_x64", True)
+    enable_precision(a.precision)
     overrides = {k: v for k, v in (("wall_shear", a.wall_shear), ("continuity", a.continuity))
                  if v is not None}  # fmt: skip
     return overrides or None
@@ -511,10 +510,7 @@ def _scene_from_case(a):
         case = casefile.load(a.scene)
     else:
         case = casefile.loads(io.case_text(a.resume), source=a.scene)
-    if case.precision in ("float64", "mixed"):
-        import jax
-
-        jax.config.update("jax_enable_x64", True)
+    enable_precision(case.precision)
     scene = case.scene()
     a.t_end, a.save_every, a.precision = case.t_end, case.save_every, case.precision
     print(settings_line(scene, t_end=a.t_end, save_every=a.save_every), flush=True)

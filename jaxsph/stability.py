@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 
+from jaxsph.scenes import base
+
 #: The still-tank bars (docs/stability.md).
 V_BAR = 0.01  # max |v| / sqrt(g H0)
 P_BAR = 0.01  # |bed pressure / (rho0 g H0) - 1|
@@ -43,7 +45,7 @@ MODELS = ("sph", "xsph", "les")
 #: --box: the still tank's obstacle of docs/scenes.md, in units of L: a box 0.4 L long
 #: and 0.5 L high on the bed at x = 0.8 L, off the tank's middle (4 x 5 dx at nx = 10).
 BOX = (((0.8, 0.0), (0.4, 0.5)),)
-PRECISIONS = ("float32", "float64")  # the default; --precisions also takes mixed
+PRECISIONS = ("float32", "float64")  # the default; --precisions takes any of base.PRECISIONS
 
 
 def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
@@ -130,10 +132,7 @@ def outside(meta, frame, tol: float, obstacles=()) -> int:
 
 def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     """Run one case and return its row (the case's keys plus the measured figures)."""
-    import jax
-
-    if case["precision"] in ("float64", "mixed"):
-        jax.config.update("jax_enable_x64", True)
+    base.enable_precision(case["precision"])
     from jaxsph.driver import SimulationError, simulate
     from jaxsph.scenes import dam_break, hydrostatic
 
@@ -324,7 +323,7 @@ def main(argv=None) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     bad = [x for x in models + dam_models if x not in MODELS]
-    bad += [x for x in precisions if x not in (*PRECISIONS, "mixed")]
+    bad += [x for x in precisions if x not in base.PRECISIONS]
     bad += [k for k in kinds if k not in ("still", "dam")] + [k for k in seeds if k < 0]
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)

@@ -101,6 +101,13 @@ def check_dtype(precision: str):
     return jnp.float32 if precision == "float32" else jnp.float64
 
 
+def enable_precision(precision: str) -> None:
+    """Turn on 64-bit JAX where ``precision`` needs it (float64 and mixed): for a command
+    line, before it builds anything; a library leaves that to its user (check_dtype)."""
+    if precision != "float32":
+        jax.config.update("jax_enable_x64", True)
+
+
 def with_arithmetic(scene: Scene, precision: str) -> Scene:
     """The built scene with the arithmetic of ``precision``. For 'mixed' (a scene built,
     and settled, in float64) the velocity, the walls and the parameters, and so every
