@@ -12,6 +12,7 @@ import math
 import os
 import sys
 
+from jaxsph.packing import SettleError
 from jaxsph.scenes.base import PRECISIONS, enable_precision
 
 EXIT_BAD_INPUT = 2
@@ -700,6 +701,9 @@ def main(argv=None) -> int:
     except (UsageError, ValueError) as e:
         print(f"jaxsph: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except SettleError as e:  # a failed computation, not bad input; nothing was written
+        print(f"jaxsph: {e}", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 

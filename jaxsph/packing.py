@@ -81,6 +81,11 @@ POLISH_STALL = 20
 _CACHE: dict = {}
 
 
+class SettleError(RuntimeError):
+    """The relaxation did not settle: it left a residual above tol after max_iter
+    iterations, or its neighbour table overflowed."""
+
+
 class Settled(NamedTuple):
     """What ``settle`` did: iterations, the largest |dv/dt| left at rest (m/s^2), the
     jitter (in dx) and seed, and how far the particles' mean height fell (in dx)."""
@@ -168,7 +173,7 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     which then settles into its unstable symmetric equilibrium. tol: stop when the
     largest |dv/dt| is below it (m/s^2). log: a callable for progress lines.
     Returns (scene, Settled); the scene's meta records the settling under "settled".
-    RuntimeError if the relaxation does not reach ``tol`` within ``max_iter``
+    SettleError if the relaxation does not reach ``tol`` within ``max_iter``
     iterations or its neighbour table overflows.
     """
     s = scene.state
@@ -226,7 +231,7 @@ def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, log)
         x, rho, it, residual = _fire(cfg, params, walls, x, rho, tol=tol, max_iter=max_iter,
                                      log=log)  # fmt: skip
         if residual >= tol:
-            raise RuntimeError(f"settle: the largest |dv/dt| is still {residual:.2e} m/s^2 "
+            raise SettleError(f"settle: the largest |dv/dt| is still {residual:.2e} m/s^2 "
                                f"after {it} iterations (tol {tol:g})")  # fmt: skip
         return x, rho, it, residual
 
@@ -244,7 +249,7 @@ def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=
     while it < max_iter:
         new, res, moved, flags = chunk(carry)
         if int(flags):
-            raise RuntimeError(f"settle: the neighbour table overflowed (flags {int(flags)})")
+            raise SettleError(f"settle: the neighbour table overflowed (flags {int(flags)})")
         if float(moved) > half_skin:  # a table went stale: redo the chunk, slower
             carry = _fresh(carry[0], carry[2], 0.5 * carry[3])
             continue

@@ -134,13 +134,14 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     """Run one case and return its row (the case's keys plus the measured figures)."""
     base.enable_precision(case["precision"])
     from jaxsph.driver import SimulationError, simulate
+    from jaxsph.packing import SettleError
     from jaxsph.scenes import dam_break, hydrostatic
 
     build = hydrostatic if case["kind"] == "still" else dam_break
     kw = {k: case[k] for k in ("dim", "nx", "model", "precision")}
     try:
         sc = build(**kw, **case.get("scene", {}))
-    except RuntimeError as e:  # a settled start that did not settle: a failed row
+    except SettleError as e:  # a settled start that did not settle: a failed row
         return dict(case, error=str(e), passed=False, wall_s=0.0)
     c, m = sc.config, sc.meta
     row = dict(case, n_fluid=c.n_fluid, dt=c.dt, physics=vars(c.physics).copy())

@@ -73,3 +73,28 @@ def test_mixed_precision_holds_the_still_tank_that_float32_lets_go():
     assert plain["error"] is None and wide["error"] is None
     assert plain["max_v"] > 3e-4, plain["vmax_over_sqrt_gH0"]
     assert wide["max_v"] < 2e-5, wide["vmax_over_sqrt_gH0"]
+
+
+def _unsettled(*args, **kwargs):
+    from jaxsph.packing import SettleError
+
+    raise SettleError("settle: the largest |dv/dt| is still 1.00e-02 m/s^2 after 9 iterations")
+
+
+def test_a_start_that_does_not_settle_is_a_failed_row_and_a_run_exit_3(monkeypatch, tmp_path,
+                                                                       capsys):  # fmt: skip
+    """packing.settle's SettleError, and only it, is a failed row of the matrix; the
+    command line says it in one line and exits with 3, writing no file."""
+    from jaxsph import packing
+    from jaxsph.cli import EXIT_FAILED, main
+
+    monkeypatch.setattr(packing, "_relax", _unsettled)
+    row = run_case(dict(kind="still", dim=2, nx=4, model="sph", precision="float32",
+                        t_end=0.1, scene={"settle": True, "settle_seed": 7}))  # fmt: skip
+    assert row["passed"] is False and "after 9 iterations" in row["error"]
+    out = tmp_path / "x.h5"
+    rc = main(["run", "hydrostatic", "--nx", "4", "--settle", "--settle-seed", "7",
+               "--t-end", "0.1", "--out", str(out), "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == EXIT_FAILED and len(err) == 1 and err[0].startswith("jaxsph: settle:")
+    assert not out.exists()
