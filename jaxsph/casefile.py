@@ -18,12 +18,8 @@ import os
 import re
 
 from jaxsph.scenes.base import PRECISIONS, with_arithmetic
-from jaxsph.scenes.tank import FACES, FACES_2D, Block
+from jaxsph.scenes.tank import FACES, FACES_2D, Block, BoxError, lattice_block, snap
 
-#: Values within this many dx of a whole number of dx are taken as that whole number
-#: times dx, so that a size written in metres (0.0292 for 4 dx of 0.0073) fills the
-#: lattice exactly.
-SNAP_DX = 1.0e-6
 #: The lengths that ``resolution.particles`` may span.
 NAMED_LENGTHS = ("length_scale", "tank.length", "tank.height", "tank.width")
 #: The Params a case file may set, all >= 0 (state.Params: their units).
@@ -356,11 +352,7 @@ def _scene_name(v):
 
 
 def _snapper(dx: float):
-    def snap(v: float) -> float:
-        n = round(v / dx)
-        return n * dx if n and abs(v / dx - n) <= SNAP_DX * max(1.0, abs(n)) else v
-
-    return snap
+    return lambda v: snap(v, dx)
 
 
 def _faces(t: _Table, dim: int) -> dict:
@@ -414,31 +406,13 @@ def _boxes(top: _Table, name: str, *, dim: int, required: bool = False) -> list[
     return boxes
 
 
-def _inside(source: str, key: str, *, box: Box, extent) -> None:
-    tol = 1e-9 * max(extent)
-    for a, (lo, hi, top) in enumerate(zip(box.lo, box.hi, extent, strict=True)):
-        if lo < -tol or hi > top + tol:
-            axis = "xyz"[a]
-            raise CaseError(
-                f"{source}: {key}: spans {axis} from {lo:g} to {hi:g} m, outside the tank "
-                f"(0 to {top:g} m)"
-            )
-
-
 def _lattice_box(source: str, key: str, box: Box, *, dx: float, extent) -> Block:
-    """A block or an obstacle on the lattice: inside the tank, each size a whole number
-    of dx (CaseError naming ``key`` otherwise)."""
-    snap = _snapper(dx)
-    size = tuple(snap(s) for s in box.size)
-    _inside(source, key, box=Box(box.lo, size), extent=extent)
-    for a, s in enumerate(size):
-        n = s / dx
-        if abs(n - round(n)) > SNAP_DX * max(1.0, n) or round(n) < 1:
-            raise CaseError(
-                f"{source}: {key}.size: {s:g} m along {'xyz'[a]} is {n:.4g} dx, not a whole "
-                f"number of dx = {dx:.6g} m; choose a size or a resolution that divides it"
-            )
-    return Block(lo=tuple(snap(v) for v in box.lo), size=size)
+    """A block or an obstacle on the lattice (tank.lattice_block), CaseError naming
+    ``key`` otherwise."""
+    try:
+        return lattice_block(box.lo, box.size, dx=dx, extent=extent)
+    except BoxError as e:
+        raise CaseError(f"{source}: {key}{'.' + e.field if e.field else ''}: {e}") from None
 
 
 def _no_overlap(source: str, boxes) -> None:

@@ -97,7 +97,7 @@ def test_the_scene_builders_box_is_the_case_files():
 
 @pytest.mark.parametrize("box, what", [
     ((((0.8, 0.0), (0.45, 0.5)),), "whole number of dx"),
-    ((((1.8, 0.0), (0.4, 0.5)),), "inside the tank"),
+    ((((1.8, 0.0), (0.4, 0.5)),), "outside the tank"),
     ((((0.8, 0.0, 0.0), (0.4, 0.5)),), "2 numbers"),
 ])  # fmt: skip
 def test_the_scene_builder_refuses_a_bad_box(box, what):

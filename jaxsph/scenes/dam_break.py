@@ -4,7 +4,7 @@ the paper's tank (scenes.tank) with one block of water."""
 from __future__ import annotations
 
 from jaxsph.scenes.base import Scene, with_arithmetic
-from jaxsph.scenes.tank import Block, tank_scene
+from jaxsph.scenes.tank import Block, BoxError, lattice_block, tank_scene
 
 KOSHIZUKA_L = 0.146  # m, column width of Koshizuka, Tamako & Oka (1995)
 SLAB_LAYERS = 4  # particles across the paper's 3D slab
@@ -62,21 +62,18 @@ def _tank_factory(name: str, *, size, length, doc: str):
 
 def _obstacle(box, *, L: float, dx: float, tank) -> Block:
     """A (lower corner, size) pair in units of L as a Block in m; in 3D a 2D pair spans
-    the slab's width. ValueError unless each size is a whole, positive number of dx and
-    the box lies inside the tank (its extent ``tank``, m)."""
+    the slab's width. ValueError unless it lies inside the tank (its extent ``tank``,
+    m) and each size is a whole number of dx (tank.lattice_block)."""
     dim = len(tank)
     lo, size = (tuple(float(v) * L for v in part) for part in box)
     if dim == 3 and len(lo) == 2:
         lo, size = lo + (0.0,), size + (tank[2],)
     if len(lo) != dim or len(size) != dim:
         raise ValueError(f"an obstacle needs a corner and a size of {dim} numbers, not {box}")
-    n = [s / dx for s in size]
-    if not all(k > 0.5 and abs(k - round(k)) < 1e-6 for k in n):
-        raise ValueError(f"an obstacle's size must be a whole number of dx, not {box} (in L)")
-    tol = 1e-9 * L
-    if any(a < -tol or a + s > t + tol for a, s, t in zip(lo, size, tank, strict=True)):
-        raise ValueError(f"an obstacle must lie inside the tank, not {box} (in L)")
-    return Block(lo=lo, size=size)
+    try:
+        return lattice_block(lo, size, dx=dx, extent=tank)
+    except BoxError as e:
+        raise ValueError(f"the obstacle {box} (in L){' size' if e.field else ''}: {e}") from None
 
 
 _ARGS = """

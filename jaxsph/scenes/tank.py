@@ -77,6 +77,48 @@ class Block:
         return lattice(self.counts(dx), dx, origin=self.lo)
 
 
+#: A length within this fraction of dx (of the count, for many dx) of a whole number
+#: of dx is taken as that number of dx, so that a size written in metres (0.0292 for
+#: 4 dx of 0.0073) fills the lattice exactly.
+SNAP_DX = 1.0e-6
+
+
+class BoxError(ValueError):
+    """A box that is not on the lattice or not inside the tank; ``field`` is "size"
+    where the size is at fault, "" where the position is."""
+
+    def __init__(self, message: str, field: str = ""):
+        super().__init__(message)
+        self.field = field
+
+
+def snap(v: float, dx: float) -> float:
+    """v (m) as a whole number of dx where it is one to within SNAP_DX, else unchanged."""
+    n = round(v / dx)
+    return n * dx if n and abs(v / dx - n) <= SNAP_DX * max(1.0, abs(n)) else v
+
+
+def lattice_block(lo, size, *, dx: float, extent) -> Block:
+    """The box of lower corner ``lo`` and ``size`` (d,) in m as a Block on the lattice of
+    spacing dx, snapped to it. BoxError, naming the axis, unless the box lies inside the
+    tank (0 to ``extent`` along each axis, m) and each size is a whole number of dx
+    (at least one)."""
+    size = tuple(snap(float(s), dx) for s in size)
+    tol = 1e-9 * max(extent)
+    for a, (p, s, top) in enumerate(zip(lo, size, extent, strict=True)):
+        if p < -tol or p + s > top + tol:
+            raise BoxError(f"spans {'xyz'[a]} from {p:g} to {p + s:g} m, outside the tank "
+                           f"(0 to {top:g} m)")  # fmt: skip
+    for a, s in enumerate(size):
+        n = s / dx
+        if abs(n - round(n)) > SNAP_DX * max(1.0, n) or round(n) < 1:
+            raise BoxError(
+                f"{s:g} m along {'xyz'[a]} is {n:.4g} dx, not a whole number of dx = "
+                f"{dx:.6g} m; choose a size or a resolution that divides it", "size"
+            )  # fmt: skip
+    return Block(lo=tuple(snap(float(v), dx) for v in lo), size=size)
+
+
 def tank_walls(
     *,
     length: float,
