@@ -50,12 +50,13 @@ PRECISIONS = ("float32", "float64")  # the default; --precisions takes any of ba
 
 def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
           t_end: float = 10.0, scene: dict | None = None, settle_seeds: tuple = (),
-          dam_models=("les",)) -> list[dict]:  # fmt: skip
+          dam_models=("les",), still_scene: dict | None = None) -> list[dict]:  # fmt: skip
     """The matrix: still tanks (2D at each nx, and the 3D slab) for the given models,
     then the dam breaks (2D nx = 20 and the 3D slab) for dam_models, in each
     precision. scene: extra scene arguments of every case (stabilise,
-    physics_overrides, params, dt). settle_seeds: each still tank starts settled
-    (jaxsph.packing), once per seed."""
+    physics_overrides, params, dt); still_scene: those of the still tanks only (the
+    obstacles of --box). settle_seeds: each still tank starts settled (jaxsph.packing),
+    once per seed."""
     out = []
     for prec in precisions:
         for model in models:
@@ -70,8 +71,9 @@ def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
             for dim in (2, 3) if dim3 else (2,):
                 out.append(dict(kind="dam", dim=dim, nx=20, model=model, precision=prec,
                                 t_end=t_end))  # fmt: skip
-    if scene:
-        out = [dict(c, scene=dict(scene)) for c in out]
+    if scene or still_scene:
+        only = {"still": still_scene or {}}
+        out = [dict(c, scene={**(scene or {}), **only.get(c["kind"], {})}) for c in out]
     if settle_seeds:
         out = [dict(c, scene=dict(c.get("scene", {}), settle=True, settle_seed=k))
                for c in out if c["kind"] == "still" for k in settle_seeds] + [
@@ -329,6 +331,7 @@ def main(argv=None) -> int:
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
         return 2
+    still = {"obstacles": BOX} if a.box else {}
     if a.box and any(n % 10 for n in nx):
         print(f"stability: --box needs each --nx a multiple of 10, not {a.nx}", file=sys.stderr)
         return 2
@@ -342,17 +345,13 @@ def main(argv=None) -> int:
             return 2
         if seeds:
             scene.update(settle=True, settle_seed=seeds[0])
-        if a.box:
-            scene.update(obstacles=BOX)
+        scene.update(still)
         _write(a, linear_rows(nx=nx, models=models, scene=scene), linear_markdown)
         return 0
     todo = [c for c in cases(nx=nx, dim3=not a.no_3d, models=models, precisions=precisions,
                              t_end=a.t_end, scene=scene, settle_seeds=seeds,
-                             dam_models=dam_models)
+                             dam_models=dam_models, still_scene=still)
             if c["kind"] in kinds]  # fmt: skip
-    if a.box:
-        todo = [dict(c, scene=dict(c.get("scene", {}), obstacles=BOX)) if c["kind"] == "still"
-                else c for c in todo]  # fmt: skip
     rows = []
     for case in todo:
         print(f"== {case}", flush=True)
