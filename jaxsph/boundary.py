@@ -29,14 +29,35 @@ fluid would, at rest, with the pressure extrapolated from the fluid around each 
     p_s = (sum_f p_f W_sf + sum_f rho_f (g . r_sf) W_sf) / sum_f W_sf,  r_sf = x_s - x_f,
 
 and the density that the Tait EOS gives for it. So the obstacle carries the water's
-pressure, hydrostatic part included, at any corner, where a mirror plane cannot. They
-follow the Monaghan-Kajtar wall particles in the walls array (Config.n_solid) and the
+pressure, hydrostatic part included, at any corner, where a mirror plane cannot. That
+pressure answers the fluid's at once and is not the gradient of any energy: in still
+water the sound the box reflects grows (docs/stability.md). Physics.obstacle =
+'summation' gives each obstacle particle the density of the fluid around it instead,
+
+    rho_s = max(rho0, c_s + m sum_f W_sf),
+
+whose rate is m sum_f v_f . grad_f W_fs, the continuity equation of a particle at
+rest; the pair force -m^2 (p_f / rho_f^2 + p_s / rho_s^2) grad_f W_fs is then minus
+the gradient of the fluid's and the obstacles' elastic energy, which the motion
+conserves. The constant c_s (Config.solid_offset, summation_offsets) is set at the
+start: where fluid is within 2h of the particle, so that rho_s is the extrapolated
+density then (a still start that is an equilibrium stays one); where none is, so
+that the lattice full of fluid would read rho0 (S_s: the sum over the lattice sites
+within 2h that fluid could fill). It is the dynamic boundary particles' density
+(Crespo et al. 2007, DualSPHysics) in closed form, started from Adami's. A particle
+at the waterline at the start keeps the offset of its part cover: water that later
+covers it presses harder there than the extrapolation would.
+
+They follow the Monaghan-Kajtar wall particles in the walls array (Config.n_solid) and the
 ghosts in the point array; an obstacle on a mirror plane continues through it by the
 kernel's reach, as the mirror image of the obstacle would.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -139,17 +160,27 @@ def extend(config: Config, state: State, walls, ghosts, *, solid=None):
     return jnp.concatenate(pos), jnp.concatenate(vel), jnp.concatenate(rho)
 
 
-def solid_density(config: Config, state: State, solids, *, index, mask):
-    """Densities (Ns,) of the obstacles' particles at ``solids`` (Ns, d): the Tait
-    density of the pressure extrapolated from their fluid partners (index, mask:
-    (Ns, K) into the point array, whose fluid part is ``state``); rho0 where no fluid
-    is within 2h."""
+def _solid_pairs(config: Config, state: State, solids, *, index, mask):
+    """r_sf (Ns, K, d), rho_f (Ns, K) and W_sf (Ns, K) of the obstacles' particles at
+    ``solids`` and their fluid partners (index, mask: (Ns, K) into the point array)."""
     idx = jnp.where(mask, index, 0)  # padding repeats the query's own index
-    x_f, rho_f = state.position[idx], state.density[idx]  # (Ns, K, d), (Ns, K)
-    r = solids[:, None, :] - x_f
-    r2 = jnp.sum(r * r, axis=-1)
-    dist = jnp.sqrt(jnp.where(mask, r2, 1.0))
+    r = solids[:, None, :] - state.position[idx]
+    dist = jnp.sqrt(jnp.where(mask, jnp.sum(r * r, axis=-1), 1.0))
     w = jnp.where(mask, cubic_spline(dist / config.h, config.h, config.dim), 0.0)
+    return r, state.density[idx], w
+
+
+def solid_density(config: Config, state: State, solids, *, index, mask, offset=None):
+    """Densities (Ns,) of the obstacles' particles at ``solids`` (Ns, d), from their
+    fluid partners (index, mask: (Ns, K) into the point array, whose fluid part is
+    ``state``). Physics.obstacle 'extrapolated': the Tait density of the pressure
+    extrapolated from them, rho0 where no fluid is within 2h; 'summation': c_s plus
+    their kernel sum, at least rho0, with c_s from ``offset`` (Ns,) or, by default,
+    Config.solid_offset (the offsets of all the obstacles' particles)."""
+    r, rho_f, w = _solid_pairs(config, state, solids, index=index, mask=mask)
+    if config.physics.obstacle == "summation":
+        c = jnp.asarray(config.solid_offset if offset is None else offset, w.dtype)
+        return jnp.maximum(c + config.mass * jnp.sum(w, axis=1), config.rho0)
     gamma = int(config.gamma) if float(config.gamma).is_integer() else config.gamma
     p_f = config.B * ((rho_f / config.rho0) ** gamma - 1.0)
     if config.physics.gravity:  # g . r_sf with g = -g e_y
@@ -159,6 +190,48 @@ def solid_density(config: Config, state: State, solids, *, index, mask):
     p_s = jnp.where(wet, jnp.sum(w * p_f, axis=1) / jnp.where(wet, total, 1.0), 0.0)
     ratio = jnp.maximum(1.0 + p_s / config.B, 1e-6)
     return config.rho0 * ratio ** (1.0 / config.gamma)
+
+
+def summation_offsets(config: Config, state: State, walls) -> tuple[float, ...]:
+    """Config.solid_offset for Physics.obstacle 'summation' at ``state``: per obstacle
+    particle, c_s = rho_e - m sum_f W_sf where fluid is within 2h of it (it then reads
+    rho_e, the extrapolated density at ``state``), else rho0 - m S_s (a full lattice
+    would read rho0; S_s its lattice_support)."""
+    from jaxsph.integrate import neighbor_table
+
+    cfg = config.replace(physics=dataclasses.replace(config.physics, obstacle="extrapolated"),
+                         solid_offset=())  # fmt: skip
+
+    def offsets(state, walls):
+        table = neighbor_table(cfg, state, walls)
+        solids, index, mask = walls[cfg.n_wall :], table.solid_index, table.solid_mask
+        rho_e = solid_density(cfg, state, solids, index=index, mask=mask)
+        total = jnp.sum(_solid_pairs(cfg, state, solids, index=index, mask=mask)[2], axis=1)
+        full = lattice_support(cfg, solids)
+        return rho_e - cfg.mass * jnp.where(total > 0.0, total, full)
+
+    return tuple(float(v) for v in np.asarray(jax.jit(offsets)(state, walls), np.float64))
+
+
+def lattice_support(config: Config, solids):
+    """S_s (Ns,) in 1/m^d: the sum of W over the lattice sites within 2h of each
+    obstacle particle at ``solids`` (Ns, d), on the fluid's lattice, that fluid could
+    fill: on the fluid side of every mirror plane and outside every obstacle."""
+    n = int(np.floor(2.0 * config.h / config.dx))
+    steps = np.arange(-n, n + 1)
+    k = np.stack(np.meshgrid(*[steps] * config.dim, indexing="ij"), axis=-1)
+    k = k.reshape(-1, config.dim)  # lattice steps
+    q = np.linalg.norm(k, axis=1) * config.dx / config.h
+    k, q = k[q < 2.0], q[q < 2.0]
+    w = cubic_spline(jnp.asarray(q, solids.dtype), config.h, config.dim)
+    sites = solids[:, None, :] + jnp.asarray(k * config.dx, solids.dtype)[None]  # (Ns, S, d)
+    fill = jnp.ones(sites.shape[:2], bool)
+    for axis, plane, side in config.planes:
+        fill &= side * (sites[..., axis] - plane) > 0.0
+    for lo, hi in config.obstacles:
+        inside = (sites > jnp.asarray(lo, sites.dtype)) & (sites < jnp.asarray(hi, sites.dtype))
+        fill &= ~jnp.all(inside, axis=-1)
+    return jnp.sum(jnp.where(fill, w[None, :], 0.0), axis=1)
 
 
 def ghosts_of(config: Config, image, *, position, velocity, density):

@@ -527,7 +527,7 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
         f"L {m['L']:g} m, dx {c.dx:.6g} m, dt {c.dt:.6g} s, t_end {t_end:g} s, "
         f"save_every {save_every:g} s, {m.get('precision', scene.dtype)}, walls {m['walls']}, "
         f"wall_shear {c.physics.wall_shear}, continuity {c.physics.continuity}"
-        f"{_settled(m)}; params: {prm}"
+        f"{f', obstacle {c.physics.obstacle}' if c.n_solid else ''}{_settled(m)}; params: {prm}"
     )
 
 

@@ -8,7 +8,7 @@ file, RunResult.gauges), declared in a case file's [gauges] table or in Python w
   points the solver itself sees across the tank faces: a ghost carries its parent's
   pressure, plus rho0 g (y_parent - y_ghost) through the bed. So a gauge on a face
   reads the pressure the face carries, without the bias of a kernel cut in half there.
-  The obstacles' particles within 2h enter with their extrapolated pressure
+  The obstacles' particles within 2h enter with the pressure the solver gives them
   (boundary.solid_density). The Monaghan-Kajtar wall particles carry no pressure and
   are left out. A dry gauge (no fluid within 2h) reads 0.
 * ``Height``: the free-surface height above a point on a vertical line. The kernel
@@ -59,9 +59,10 @@ def _near(config: Config, point, *, reach: float, free_axes=()):
     return keep
 
 
-def _points(config: Config, state: State, *, images, solids=()):
+def _points(config: Config, state: State, *, images, solids=(), offset=()):
     """Positions (P, d) and densities (P,) of the fluid, its ghosts through ``images``
-    and the obstacles' particles at ``solids`` (their extrapolated densities)."""
+    and the obstacles' particles at ``solids`` (their densities, as boundary.solid_density
+    gives them; ``offset`` their Config.solid_offset under Physics.obstacle 'summation')."""
     pos, rho = [state.position], [state.density]
     for image in images:
         p, _, r = boundary.ghosts_of(config, image, position=state.position,
@@ -73,7 +74,7 @@ def _points(config: Config, state: State, *, images, solids=()):
         r2 = jnp.sum((x_s[:, None, :] - state.position[None, :, :]) ** 2, axis=-1)
         index = jnp.broadcast_to(jnp.arange(config.n_fluid), r2.shape)
         rho_s = boundary.solid_density(config, state, x_s, index=index,
-                                       mask=r2 < (2.0 * config.h) ** 2)  # fmt: skip
+                                       mask=r2 < (2.0 * config.h) ** 2, offset=offset)  # fmt: skip
         pos.append(x_s)
         rho.append(rho_s)
     return jnp.concatenate(pos), jnp.concatenate(rho)
@@ -93,11 +94,12 @@ class Pressure:
     name: str
     position: tuple[float, ...]
     solids: tuple = ()  # the obstacles' particles within 2h (filled in by check)
+    offset: tuple = ()  # their Config.solid_offset (check)
     kind: ClassVar[str] = "pressure"
 
     def __call__(self, config: Config, state: State):
         images = _near(config, self.position, reach=2.0 * config.h)
-        x, rho = _points(config, state, images=images, solids=self.solids)
+        x, rho = _points(config, state, images=images, solids=self.solids, offset=self.offset)
         point = jnp.asarray(self.position, x.dtype)[None]
         vw = _kernel(config, samples=point, points=x)[0] * config.mass / rho
         total = jnp.sum(vw)
@@ -117,6 +119,7 @@ class Height:
     position: tuple[float, ...]
     top: float | None = None
     solids: tuple = ()  # the obstacles' particles within 2h of the line (check)
+    offset: tuple = ()  # their Config.solid_offset (check)
     kind: ClassVar[str] = "height"
 
     def __call__(self, config: Config, state: State):
@@ -124,7 +127,7 @@ class Height:
         ds = 0.5 * config.dx
         n = max(2, math.ceil((self.top - y0) / ds) + 1)
         images = _near(config, self.position, reach=2.0 * config.h, free_axes=(1,))
-        x, rho = _points(config, state, images=images, solids=self.solids)
+        x, rho = _points(config, state, images=images, solids=self.solids, offset=self.offset)
         ys = y0 + ds * jnp.arange(n, dtype=x.dtype)
         base = jnp.asarray(self.position, x.dtype)
         samples = jnp.broadcast_to(base, (n, config.dim)).at[:, 1].set(ys)
@@ -185,19 +188,21 @@ def evaluate(config: Config, state: State, *, gauges):
     return jnp.stack([jnp.asarray(g(config, state), state.position.dtype) for g in gauges])
 
 
-def _solids_near(scene, gauge) -> tuple:
+def _solids_near(scene, gauge) -> tuple[tuple, tuple]:
     """The obstacles' particles within 2h of a pressure gauge's point, or of a height
-    gauge's line, as a tuple of points (static: obstacles do not move)."""
+    gauge's line, as a tuple of points (static: obstacles do not move), and their
+    Config.solid_offset (empty where the scene has none)."""
     c = scene.config
     if not c.n_solid:
-        return ()
+        return (), ()
     x = np.asarray(scene.walls)[c.n_wall :]
     d = x - np.asarray(gauge.position)
     reach = 2.0 * c.h
     if isinstance(gauge, Height):  # the distance to the segment from the point to top
         d[:, 1] = np.maximum(d[:, 1] - (gauge.top - gauge.position[1]), np.minimum(d[:, 1], 0))
     near = np.sum(d * d, axis=1) < reach * reach
-    return tuple(tuple(float(v) for v in p) for p in x[near])
+    offset = tuple(np.asarray(c.solid_offset)[near].tolist()) if c.solid_offset else ()
+    return tuple(tuple(float(v) for v in p) for p in x[near]), offset
 
 
 def check(gauges, scene) -> tuple:
@@ -233,6 +238,7 @@ def check(gauges, scene) -> tuple:
                 raise ValueError(f"gauge {g.name}: give a top above the gauge's y")
             g = dataclasses.replace(g, top=float(top))
         if isinstance(g, Pressure | Height):
-            g = dataclasses.replace(g, solids=_solids_near(scene, g))
+            solids, offset = _solids_near(scene, g)
+            g = dataclasses.replace(g, solids=solids, offset=offset)
         out.append(g)
     return tuple(out)

@@ -91,8 +91,8 @@ class Table(NamedTuple):
     with no wall nearby and an empty mask); wall_index (R, Kw): indices into the wall array;
     wall_mask (R, Kw): True for real wall partners (see build_wall_table).
     solid_index, solid_mask: (Ns, Ks) the fluid partners (indices into the point array)
-    of each obstacle particle, from which its pressure is extrapolated; None without
-    obstacles.
+    of each obstacle particle, from which its density and pressure follow
+    (boundary.solid_density); None without obstacles.
     """
 
     index: jax.Array

@@ -99,12 +99,14 @@ class Settled(NamedTuple):
 
 def force_config(config: Config) -> Config:
     """The config with only the forces that act at rest compiled: pressure, gravity and
-    the wall forces."""
+    the wall forces. The obstacles take the extrapolated density: under
+    Physics.obstacle 'summation' a settled scene's offsets are set from it after."""
     ph = dataclasses.replace(config.physics, viscosity="none", visc_pairs="approaching",
                              artificial=False,
                              xsph=False, les=False, wall_friction=False, wall_shear=False,
-                             density_diffusion="none", continuity="particle")  # fmt: skip
-    return config.replace(physics=ph)
+                             density_diffusion="none", continuity="particle",
+                             obstacle="extrapolated")  # fmt: skip
+    return config.replace(physics=ph, solid_offset=())
 
 
 def _fire_chunk(config: Config, params, walls, carry, *, dt_max):
@@ -210,7 +212,11 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     state = State(jnp.asarray(x, dtype), jnp.zeros(x.shape, s.velocity.dtype),
                   jnp.asarray(rho, dtype))  # fmt: skip
     meta = dict(scene.meta, settled=info._asdict())
-    return dataclasses.replace(scene, state=state, meta=meta), info
+    config = scene.config
+    if config.n_solid and config.physics.obstacle == "summation":  # see boundary.py
+        config = config.replace(solid_offset=boundary.summation_offsets(config, state,
+                                                                        scene.walls))  # fmt: skip
+    return dataclasses.replace(scene, config=config, state=state, meta=meta), info
 
 
 def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, log):

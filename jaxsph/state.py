@@ -24,6 +24,8 @@ MODELS = ("sph", "xsph", "les")
 DENSITY_DIFFUSION = ("none", "molteni", "fourtakis")
 #: Physics.continuity's velocities.
 CONTINUITY = ("particle", "xsph")
+#: Physics.obstacle's densities of the obstacles' particles.
+OBSTACLE = ("extrapolated", "summation")
 
 
 class State(NamedTuple):
@@ -97,6 +99,15 @@ class Physics:
         density follows the positions; needs xsph). With 'particle' and XSPH the
         density does not see all of the motion: after a dam break the `les` water
         loses volume while its density stays at rho0 (docs/stability.md).
+    obstacle: how an obstacle's particles get their density, and so their pressure
+        (boundary.solid_density): 'summation' (the default: the kernel sum of the
+        fluid around each one plus a constant set at the start, Config.solid_offset,
+        so that it starts at Adami's value; never below rho0) or 'extrapolated' (Adami,
+        Hu & Adams 2012: the pressure interpolated from the fluid around each one at
+        every step, hydrostatic part included). With 'summation' the box's force is
+        the gradient of an elastic energy, and still water around a box stays at rest
+        for 10 s, which it does not with 'extrapolated' (docs/stability.md). Only
+        scenes with obstacles compile either.
     """
 
     viscosity: str = "pi"
@@ -109,6 +120,7 @@ class Physics:
     wall_shear: bool = True
     density_diffusion: str = "none"
     continuity: str = "particle"
+    obstacle: str = "summation"
 
     def __post_init__(self):
         if self.viscosity not in ("pi", "morris", "none"):
@@ -124,6 +136,10 @@ class Physics:
             raise ValueError(f"unknown continuity {self.continuity!r}; choose particle or xsph")
         if self.continuity == "xsph" and not self.xsph:
             raise ValueError("continuity 'xsph' uses the XSPH velocity: needs xsph")
+        if self.obstacle not in OBSTACLE:
+            raise ValueError(
+                f"unknown obstacle {self.obstacle!r}; choose extrapolated or summation"
+            )
 
 
 #: What ``preset(model, stabilise=True)`` adds to the paper's `xsph` and `les`
@@ -202,9 +218,9 @@ class Config:
     wall particles per cell, rows that may have wall partners (per shard), and wall
     partners per row.
     shards: number of devices the fluid rows are split over (1: no sharding).
-    n_solid, ks_cap: the obstacles' wall particles (boundary.py, after Adami, Hu &
-    Adams 2012), stored after the Monaghan-Kajtar ones in the walls array, and the
-    fluid partners per solid particle in the table that extrapolates their pressure.
+    n_solid, ks_cap: the obstacles' wall particles (boundary.py), stored after the
+    Monaghan-Kajtar ones in the walls array, and the fluid partners per solid particle
+    in the table from which their density follows.
     """
 
     dim: int
@@ -238,6 +254,9 @@ class Config:
     ks_cap: int = 0
     #: the obstacles as boxes ((lo...), (hi...)) in m, for boundary.reflect_into_fluid_side
     obstacles: tuple = ()
+    #: Physics.obstacle 'summation': c_s (kg/m^3) of each obstacle particle, its
+    #: density being max(rho0, c_s + m sum_f W_sf) (boundary.summation_offsets)
+    solid_offset: tuple[float, ...] = ()
 
     def __post_init__(self):
         if len(self.ghost_caps) != len(self.images):

@@ -124,6 +124,7 @@ CASES = [
     (RUN[:2] + ["{tmp}/save.toml"], "time.save_every: 2 s must not exceed time.t_end"),
     (RUN[:2] + ["{tmp}/shear.toml"], "model.physics.wall_shear: acts on the eddy viscosity"),
     (RUN[:2] + ["{tmp}/continuity.toml"], "model.physics.continuity: uses the XSPH velocity"),
+    (RUN[:2] + ["{tmp}/obstacle_bc.toml"], "model.physics.obstacle: must be one of"),
     (RUN[:2] + ["{tmp}/obstacles.toml"], "obstacle[1]: overlaps obstacle[0]"),
     (RUN[:2] + ["{tmp}/obstacle_dx.toml"], "obstacle[0].size: 0.05 m along x is 6.849 dx"),
     (RUN[:2] + ["{tmp}/obstacle_out.toml"], "obstacle[0]: spans y from 0 to 0.7 m, outside"),
@@ -199,6 +200,7 @@ _BAD_CASES = {
     "save": _after("t_end = 1.0", "save_every = 2.0"),
     "shear": ('name = "les"', 'name = "sph"\nphysics = { wall_shear = true }'),
     "continuity": ('name = "les"', 'name = "sph"\nphysics = { continuity = "xsph" }'),
+    "obstacle_bc": ('name = "les"', 'name = "les"\nphysics = { obstacle = "adami" }'),
     "obstacles": _before(
         "[model]",
         "[[obstacle]]\nsize = [0.073, 0.073]\n[[obstacle]]\n"

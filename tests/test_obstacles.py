@@ -10,6 +10,7 @@ break against a box 3 x 5 dx at x = 2.5 L put 1-2 particles inside it from t = 0
 without the reflection out of the box (boundary.reflect_into_fluid_side), none with it.
 """
 
+import jax
 import numpy as np
 import pytest
 
@@ -121,15 +122,105 @@ def test_a_particle_inside_the_box_counts_as_outside():
 
 
 @pytest.mark.slow
-def test_settled_water_around_a_box_stays_at_rest_in_the_papers_les():
+def test_settled_water_around_a_box_stays_at_rest_for_10_s_in_xsph():
     """The matrix's bars (docs/stability.md, `--box`) on the settled tank with the box,
-    float64, for 2 s of the paper's `les` equations (the matrix runs 10 s)."""
+    float64, for 10 s of the paper's `xsph` equations, with the obstacle's density by
+    summation (the default). With the extrapolated pressure the same tank reached 9.3
+    sqrt(g H0) (docs/stability_box.json); by summation it stayed at 2e-7."""
     from jaxsph.stability import BOX, P_BAR, V_BAR, run_case
 
-    row = run_case(dict(kind="still", dim=2, nx=10, model="les", precision="float64",
-                        t_end=2.0, scene={"obstacles": BOX, "settle": True}),
+    row = run_case(dict(kind="still", dim=2, nx=10, model="xsph", precision="float64",
+                        t_end=10.0, scene={"obstacles": BOX, "settle": True}),
                    frame_every=0.5)  # fmt: skip
     assert row["error"] is None
     assert row["max_v"] < 0.01 * V_BAR, row["vmax_over_sqrt_gH0"]
     assert row["max_bed_pressure_error"] < P_BAR
     assert row["outside_max"] == 0
+
+
+@pytest.mark.slow
+def test_the_box_by_summation_adds_no_growing_mode_where_the_extrapolation_does():
+    """`sph` at rest has no dissipation in its linearisation (the artificial viscosity
+    acts on approaching pairs only), so its settled tank is an inviscid system about a
+    stable equilibrium. With the box's force the gradient of an energy ('summation')
+    no mode grows: the fastest was 7e-13/s, rounding. The extrapolated pressure makes
+    one grow at 3.5/s, an e-folding every 0.3 s (docs/stability.md)."""
+    from jaxsph.stability import BOX, linear_rows
+
+    scene = {"obstacles": BOX, "settle": True, "settle_seed": 0}
+    (energy,) = linear_rows(nx=(10,), models=("sph",), scene=scene)
+    adami_scene = {**scene, "physics_overrides": {"obstacle": "extrapolated"}}
+    (adami,) = linear_rows(nx=(10,), models=("sph",), scene=adami_scene)
+    assert energy["residual"] < 1e-5 and adami["residual"] < 1e-5  # both start at rest
+    assert energy["growth"] < 1e-6, energy
+    assert adami["growth"] > 1.0, adami
+
+
+def _summation_box(state_for_offsets=None):
+    """The still tank's lattice start with stability.BOX under Physics.obstacle
+    'summation' (float64), its offsets taken at ``state_for_offsets(scene)`` if given;
+    returns (scene, density(state) of its obstacle particles)."""
+    import dataclasses
+
+    from jaxsph import boundary
+    from jaxsph.integrate import neighbor_table
+    from jaxsph.scenes import hydrostatic
+    from jaxsph.stability import BOX
+
+    sc = hydrostatic(nx=10, precision="float64", obstacles=BOX,
+                     physics_overrides={"obstacle": "summation"})  # fmt: skip
+    c = sc.config
+    if state_for_offsets is not None:
+        offset = boundary.summation_offsets(c, state_for_offsets(sc), sc.walls)
+        c = c.replace(solid_offset=offset)
+        sc = dataclasses.replace(sc, config=c)
+
+    def density(state, physics=c.physics):
+        cfg = c.replace(physics=physics)
+
+        def rho_s(state):
+            table = neighbor_table(cfg, state, sc.walls)
+            index, mask = table.solid_index, table.solid_mask
+            return boundary.solid_density(cfg, state, sc.walls[c.n_wall :], index=index, mask=mask)
+
+        return np.asarray(jax.jit(rho_s)(state))
+
+    return sc, density
+
+
+def _dry(sc):
+    """The scene's water lifted 10 dx, clear of the box (top 5 dx) by more than 2h."""
+    s = sc.state
+    return s._replace(position=s.position.at[:, 1].add(10.0 * sc.config.dx))
+
+
+def test_summation_starts_at_the_extrapolated_density_and_never_pulls():
+    """Physics.obstacle 'summation' keeps the start's equilibrium: each obstacle
+    particle reads the extrapolated density there (to rounding); with the water gone
+    it reads no less than rho0 (no suction), and water pressed against the box raises
+    it."""
+    import dataclasses
+
+    from jaxsph.stability import BOX
+
+    with jax.enable_x64(True):
+        sc, density = _summation_box()
+        s, c = sc.state, sc.config
+        extrapolated = dataclasses.replace(c.physics, obstacle="extrapolated")
+        np.testing.assert_allclose(density(s), density(s, extrapolated), rtol=1e-12)
+        assert np.all(density(_dry(sc)) >= c.rho0)
+        lo, size = (np.asarray(v) for v in BOX[0])
+        centre = (lo + 0.5 * size) * 10 * c.dx  # BOX is in units of L = 10 dx
+        pressed = s._replace(position=s.position + 0.02 * (centre - s.position))
+        assert np.max(density(pressed) - density(s)) > 1.0
+
+
+def test_a_box_dry_at_the_start_reads_rho0_when_the_lattice_around_it_fills():
+    """A dry obstacle particle's offset is rho0 - m S_s, S_s the kernel sum over the
+    lattice sites within 2h that fluid could fill (boundary.lattice_support). The
+    lattice start fills exactly those sites around the submerged box, so every
+    particle reads rho0 (to rounding); a missed or doubled site (m W >= 4 kg/m^3 at
+    any site within 2h here) would show."""
+    with jax.enable_x64(True):
+        sc, density = _summation_box(state_for_offsets=_dry)
+        np.testing.assert_allclose(density(sc.state), sc.config.rho0, rtol=1e-12)

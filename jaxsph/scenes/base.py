@@ -252,6 +252,8 @@ def assemble(
         rebuild_every=rebuild,
         **wall_caps,
     )
+    if config.n_solid and physics.obstacle == "summation":
+        config = config.replace(solid_offset=boundary.summation_offsets(config, state, walls_j))
     return Scene(config=config, params=prm, state=state, walls=walls_j, meta=dict(meta or {}))
 
 

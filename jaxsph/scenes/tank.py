@@ -258,9 +258,9 @@ def tank_scene(
     on the bed. model, stabilise, physics_overrides: state.preset; params: Params
     overrides; dt: s (default: scenes.base.DT_FRACTION of the limit at rest, at most
     1e-4 s). Densities start hydrostatic in each block. obstacles: ``Block`` boxes of
-    solid, each a whole number of dx, filled with particles whose pressure is
-    extrapolated from the fluid (boundary.py, Adami, Hu & Adams 2012), and cut out of
-    the blocks of water.
+    solid, each a whole number of dx, filled with particles whose density follows
+    from the fluid around them (Physics.obstacle, boundary.py), and cut out of the
+    blocks of water.
     """
     if dim not in (2, 3):
         raise ValueError(f"dim must be 2 or 3, not {dim}")
