@@ -1,11 +1,12 @@
-"""Obstacles: boxes of particles whose pressure is extrapolated from the fluid (Adami,
-Hu & Adams 2012). Still water around one stays at rest and keeps its hydrostatic
-pressure on the obstacle's top; a surge does not enter it.
+"""Obstacles: boxes of particles whose density follows from the fluid around them
+(Physics.obstacle: by summation, the default, or Adami, Hu & Adams 2012's extrapolated
+pressure). Still water around one stays at rest and keeps its hydrostatic pressure on
+the obstacle's top; a surge does not enter it.
 
 Measured (the shipped still tank, 10 particles across the depth H0 = 0.146 m, a box
-4 x 5 dx on the bed, `sph`, float64, to 0.3 s): max |v| / sqrt(g H0) = 1e-4, and the
-gauge on the box's top reads 708-716 Pa against rho0 g (H0 - 0.073 m) = 716 Pa (621-624
-Pa with the obstacle's particles left out of the gauge's sum). The 2D nx = 10 dam
+4 x 5 dx on the bed, `sph`, float64, started on the lattice, to 0.5 s): max |v| /
+sqrt(g H0) = 1.2e-4 by summation (5.8e-5 extrapolated), and the gauge on the box's top
+reads 708.6-716.2 Pa against rho0 g (H0 - 0.073 m) = 716.1 Pa. The 2D nx = 10 dam
 break against a box 3 x 5 dx at x = 2.5 L put 1-2 particles inside it from t = 0.35 s
 without the reflection out of the box (boundary.reflect_into_fluid_side), none with it.
 """
