@@ -151,3 +151,24 @@ def test_square_column_file_starts_as_described():
     assert abs(v["column"] - a) < 0.2 * dx  # the column's height at the left wall
     assert v["toe"] == 0.0  # dry until the surge arrives
     assert a - 0.2 * dx < v["front"] < a
+
+
+@pytest.mark.slow
+def test_square_column_surge_stays_behind_ritters_front():
+    """The shipped square column (10 particles across a) run to t = 0.2 s (T = t
+    sqrt(2 g / a) = 3.7): its front leaves x = a and never outruns Ritter's ideal
+    dam-break front over a dry bed, x = a + 2 sqrt(g a) t, an upper bound for a real
+    or a viscous collapse; the column at the left wall falls. Measured: the front at
+    x = 3.06 a at 0.2 s, against Ritter's 6.2 a (the early acceleration is not in
+    Ritter's solution)."""
+    case = _shipped("martin_moyce_square_2d.toml", **{"particles =": "particles = 10",
+                                                       "t_end =": "t_end = 0.2"})  # fmt: skip
+    scene = case.scene()
+    res = simulate(scene, t_end=0.2, save_every=0.02)
+    a, dx = 0.05715, scene.config.dx
+    t, front = np.asarray(res.front_t), np.asarray(res.gauges["front"])
+    ritter = a + 2.0 * np.sqrt(9.81 * a) * t
+    assert np.all(front <= ritter + 0.5 * dx), np.c_[t, front, ritter]
+    assert front[-1] > 2.0 * a  # it surges beyond the column's own width
+    column = np.asarray(res.gauges["column"])
+    assert column[-1] < 0.7 * a < column[0]
