@@ -106,7 +106,8 @@ class Physics:
         Hu & Adams 2012: the pressure interpolated from the fluid around each one at
         every step, hydrostatic part included). With 'summation' the box's force is
         the gradient of an elastic energy, and still water around a box stays at rest
-        for 10 s, which it does not with 'extrapolated' (docs/stability.md). Only
+        for 10 s (2D, nx = 10), which it does not with 'extrapolated'
+        (docs/stability.md). Only
         scenes with obstacles compile either.
     """
 
