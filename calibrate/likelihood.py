@@ -3,7 +3,8 @@
 The model is an ensemble of M realisations (jaxsph.ensemble.replicate: the scene's
 lattice jittered by ``problem.jitter`` dx, seed ``problem.seed``), run as one vmapped
 rollout. For each observed series s of the experiment (front Z = x / L, height
-H = h / (n^2 L)) and each of its points i at time t_i, the members' histories are read
+H = h / (n^2 L), or a gauge of the scene in its own unit: Pa or m) and each of its
+points i at time t_i, the members' histories are read
 at t_i - t0 (t0: the gate delay, shared by the experiment's series), giving the
 ensemble mean mu_si and unbiased variance var_si. The negative log-likelihood is
 
@@ -35,21 +36,41 @@ import jax.numpy as jnp
 from calibrate.front import Observer
 from calibrate.loss import CS2_FLOOR, Problem, minimise_t0
 from jaxsph.ensemble import any_flags, ensemble_rollout, mean_var, replicate
+from jaxsph.experiments import SERIES
+
+
+def gauges_observed(problem: Problem) -> tuple:
+    """The scene's gauges that problem.observables names, in that order; ValueError for
+    a name that is neither front, height nor a gauge of the scene."""
+    if set(problem.observables) <= set(SERIES):
+        return ()
+    by_name = {g.name: g for g in problem.scene.gauges}
+    out = []
+    for k in problem.observables:
+        if k in SERIES:
+            continue
+        if k not in by_name:
+            known = ", ".join(SERIES + tuple(by_name))
+            raise ValueError(f"unknown observable {k!r}: not {known} (the scene's gauges)")
+        out.append(by_name[k])
+    return tuple(out)
 
 
 def observer(problem: Problem) -> Observer:
     return Observer(front=problem.front, tau_dx=problem.tau_dx, count=problem.front_count,
-                    height="height" in problem.observables)  # fmt: skip
+                    height="height" in problem.observables,
+                    gauges=gauges_observed(problem))  # fmt: skip
 
 
 def series(problem: Problem):
     """The windowed data series, in the order of problem.observables; a ValueError for
     one the dataset lacks or whose measurement error it does not state."""
+    gauges_observed(problem)
     out = problem.window.series(problem.observables)
     for s in out:
         if s.sd is None:
             raise ValueError(
-                f"dataset {problem.data.name} states no measurement error for its {s.kind} "
+                f"dataset {problem.data.name} states no measurement error for its {s.label} "
                 "(add '# value_error_sd = ...' and/or '# time_error_sd = ...' to its header)"
             )
     return out
@@ -58,7 +79,8 @@ def series(problem: Problem):
 def ensemble_histories(problem: Problem, params, *, states=None):
     """(t (B+1,) s, histories, flags (M,)) of the problem's ensemble at ``params``.
 
-    histories: one (M, B+1) array (m) per entry of problem.observables, after every
+    histories: one (M, B+1) array (m, or a gauge's unit) per entry of
+    problem.observables, after every
     neighbour-list block, the initial state first. states: the batched initial State
     (default: replicate with the problem's members, jitter and seed).
     """
@@ -69,7 +91,9 @@ def ensemble_histories(problem: Problem, params, *, states=None):
                            seed=problem.seed)  # fmt: skip
     obs, flags = ensemble_rollout(c, params, states, sc.walls, n_blocks=problem.n_blocks,
                                   observe=observer(problem))  # fmt: skip
-    by_name = dict(zip(("front", "height"), obs, strict=False))
+    names = ("front",) + (("height",) if "height" in problem.observables else ())
+    names += tuple(g.name for g in gauges_observed(problem))
+    by_name = dict(zip(names, obs, strict=True))
     hist = tuple(by_name[k] for k in problem.observables)
     t = c.dt * c.rebuild_every * jnp.arange(problem.n_blocks + 1, dtype=hist[0].dtype)
     return t, hist, flags

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from calibrate.data import Dataset
+from calibrate.data import Z_WINDOW, Dataset
 from calibrate.front import make_observer
 from jaxsph.integrate import rollout
 from jaxsph.scenes.base import Scene
@@ -66,15 +66,23 @@ class Problem:
     seed: int = 0
     front: str = "soft"  # front.FRONTS
     front_count: int = 0  # particles ahead of the "quantile" front
+    z_max: float = Z_WINDOW  # front points beyond this Z are left out (Dataset.window)
+    # observables may also name the scene's gauges (scene.gauges) whose series the
+    # dataset holds (Dataset.with_gauges); the likelihood compares them.
 
     @property
     def window(self) -> Dataset:
-        return self.data.window(t_min=self.t_min)
+        return self.data.window(t_min=self.t_min, z_max=self.z_max)
+
+    @property
+    def t_last(self) -> float:
+        """The last data time (s) of the observed series in the window."""
+        return max(float(s.t[-1]) for s in self.window.series(self.observables) if len(s.t))
 
     @property
     def n_blocks(self) -> int:
         c = self.scene.config
-        t_end = float(self.window.t[-1]) - min(self.t0_range[0], 0.0) + 0.005
+        t_end = self.t_last - min(self.t0_range[0], 0.0) + 0.005
         n = int(math.ceil(t_end / (c.dt * c.rebuild_every)))
         # Round up to inner * outer blocks with inner ~ sqrt(n): the rollout's two-level
         # checkpointing needs a divisor near sqrt(n) (a prime n would have none).

@@ -1,7 +1,8 @@
 """Experimental water-column collapse data, shipped as package data.
 
 A dataset is one experiment: a surge-front series and, where measured, a residual
-column height series, which share one time origin (so one gate delay t0).
+column height series and the series of any gauges (jaxsph.gauges) of the scene that
+models it, all sharing one time origin (so one gate delay t0).
 
 * front (``<name>.csv``): T = t sqrt(2 g / L), Z = x / L, where L is the column width
   (``length_scale_m`` in the header) and x is measured from the wall behind the column;
@@ -17,7 +18,15 @@ standard deviations in the units of its columns: ``time_error_sd`` and
 
 the time error converted to the value by the local slope of the data (central
 differences, numpy.gradient); the likelihood (calibrate.likelihood) adds the model's
-ensemble variance to sd_i^2. Koshizuka & Oka: half a video frame (1/60 s) as one
+ensemble variance to sd_i^2.
+
+* gauge (``load_gauge``, ``Dataset.with_gauges``): a CSV of t (s), value (the gauge's
+  unit: Pa for a pressure probe, m for a height probe or a front), whose header states
+  ``time_error_sd`` (s) and ``value_error_sd`` (that unit) in the same way. It is
+  compared with the scene's gauge of the same name (``calibrate fit --case FILE.toml
+  --gauge-data NAME=FILE.csv``).
+
+Koshizuka & Oka: half a video frame (1/60 s) as one
 standard deviation in time. Martin & Moyce: the tabulation step s of each column as a
 uniform rounding error, sd = s / sqrt(12) (0.01 in T, Z and tau; 1/18 in H). The
 header comments cite the original publication and name where the digitised values
@@ -35,6 +44,7 @@ import numpy as np
 __all__ = [
     "DEFAULT",
     "G",
+    "GAUGE_DATA",
     "NAMES",
     "SERIES",
     "Z_WINDOW",
@@ -43,13 +53,17 @@ __all__ = [
     "best_shift_rms",
     "front_rms",
     "load",
+    "load_gauge",
+    "shipped_gauges",
 ]
 
 G = 9.81
 DEFAULT = "koshizuka-oka-1996"
 NAMES = ("koshizuka-oka-1996", "martin-moyce-1952-n2")
-#: The kinds of series a dataset can hold.
+#: The kinds of series a dataset can hold besides its gauges' (named by the gauge).
 SERIES = ("front", "height")
+#: The kind of a gauge's series.
+GAUGE_DATA = "gauge"
 #: The front is compared only while it is clear of the far wall (at Z = 4).
 Z_WINDOW = 3.8
 _DIR = os.path.join(os.path.dirname(__file__), "datasets")
@@ -59,10 +73,12 @@ _DIR = os.path.join(os.path.dirname(__file__), "datasets")
 class Series:
     """One measured series y(t) of an experiment, with a standard error per point.
 
-    kind: "front" (y = Z = x / L) or "height" (y = H = h / (n^2 L)). t: times (P,) in
-    s. y: values (P,), dimensionless. sd: standard errors of y (P,), dimensionless
-    (module docstring), or None where the file states no error. scale: m per unit y
-    (L for the front, n^2 L for the height).
+    kind: "front" (y = Z = x / L), "height" (y = H = h / (n^2 L)) or "gauge" (y in the
+    gauge's own unit). t: times (P,) in s. y: values (P,). sd: standard errors of y
+    (P,) (module docstring), or None where the file states no error. scale: the
+    simulated quantity's unit (m, or the gauge's) per unit y: L for the front, n^2 L
+    for the height, 1 for a gauge. name: the observable's name, the gauge's for a gauge
+    series.
     """
 
     kind: str
@@ -70,6 +86,11 @@ class Series:
     y: np.ndarray
     sd: np.ndarray | None
     scale: float
+    name: str = ""
+
+    @property
+    def label(self) -> str:
+        return self.name or self.kind
 
     def select(self, keep) -> Series:
         sd = None if self.sd is None else self.sd[keep]
@@ -79,7 +100,8 @@ class Series:
 @dataclasses.dataclass(frozen=True)
 class Dataset:
     """Front data T, Z (dimensionless arrays) for a column of width L (m), with the
-    front's standard errors Z_sd (None if unstated) and an optional height Series."""
+    front's standard errors Z_sd (None if unstated), an optional height Series and the
+    gauge Series (``with_gauges``)."""
 
     name: str
     T: np.ndarray
@@ -88,6 +110,7 @@ class Dataset:
     source: str
     Z_sd: np.ndarray | None = None
     height: Series | None = None
+    gauges: tuple[Series, ...] = ()
 
     @property
     def t(self) -> np.ndarray:
@@ -98,13 +121,27 @@ class Dataset:
     def front(self) -> Series:
         return Series(kind="front", t=self.t, y=self.Z, sd=self.Z_sd, scale=self.L)
 
+    def with_gauges(self, *series: Series) -> Dataset:
+        """The dataset with these gauge series added (ValueError for a name it holds)."""
+        names = [g.name for g in self.gauges]
+        for g in series:
+            if g.kind != GAUGE_DATA or not g.name:
+                raise ValueError(f"not a named gauge series: {g.kind} {g.name!r}")
+            if g.name in names or g.name in SERIES:
+                raise ValueError(f"dataset {self.name} already has a series {g.name!r}")
+            names.append(g.name)
+        return dataclasses.replace(self, gauges=self.gauges + tuple(series))
+
     def series(self, kinds=("front",)) -> tuple[Series, ...]:
-        """The series of the given kinds, in that order; ValueError for one it lacks."""
+        """The series of the given kinds or gauge names, in that order; ValueError for
+        one it lacks."""
+        gauges = {g.name: g for g in self.gauges}
         out = []
         for k in kinds:
-            if k not in SERIES:
-                raise ValueError(f"unknown observable {k!r}; choose from {', '.join(SERIES)}")
-            s = self.front if k == "front" else self.height
+            if k not in SERIES and k not in gauges:
+                known = ", ".join(SERIES + tuple(gauges))
+                raise ValueError(f"unknown observable {k!r}; choose from {known}")
+            s = gauges.get(k) or (self.front if k == "front" else self.height)
             if s is None:
                 raise ValueError(f"dataset {self.name} has no {k} series")
             out.append(s)
@@ -114,15 +151,18 @@ class Dataset:
                t_max: float = math.inf) -> Dataset:  # fmt: skip
         """Front points with Z <= z_max (front clear of the far wall) and
         t_min <= t <= t_max; height points from t_min to the last front point kept
-        (after it the modelled front has reached the far wall)."""
+        (after it the modelled front has reached the far wall), and so are gauge
+        points."""
         keep = (self.Z <= z_max) & (self.t >= t_min) & (self.t <= t_max)
         out = dataclasses.replace(self, T=self.T[keep], Z=self.Z[keep],
                                   Z_sd=None if self.Z_sd is None else self.Z_sd[keep])  # fmt: skip
-        if self.height is not None:
-            t_last = float(self.t[keep][-1]) if keep.any() else -math.inf
-            h = self.height
-            out = dataclasses.replace(out, height=h.select((h.t >= t_min) & (h.t <= t_last)))
-        return out
+        t_last = float(self.t[keep][-1]) if keep.any() else -math.inf
+
+        def cut(s):
+            return s.select((s.t >= t_min) & (s.t <= t_last))
+
+        h = None if self.height is None else cut(self.height)
+        return dataclasses.replace(out, height=h, gauges=tuple(cut(g) for g in self.gauges))
 
 
 def _standard_errors(t, y, header: dict) -> np.ndarray | None:
@@ -212,6 +252,33 @@ def load(name_or_path: str = DEFAULT, length: float | None = None) -> Dataset:
         )
     with open(name_or_path) as fh:
         return _parse(fh.read(), os.path.basename(name_or_path), length)
+
+
+def shipped_gauges() -> dict[str, str]:
+    """The gauge series shipped with jaxsph: {file name: path}, sorted by name."""
+    folder = os.path.join(_DIR, "gauges")
+    names = sorted(n for n in os.listdir(folder) if n.endswith(".csv"))
+    return {n: os.path.join(folder, n) for n in names}
+
+
+def load_gauge(path: str, name: str) -> Series:
+    """The measured series of the gauge ``name`` from a CSV of t (s), value (the
+    gauge's unit) whose header states its errors (module docstring); ValueError names
+    the problem (a missing file, no rows, no stated error). ``path`` may also be the
+    file name of a shipped gauge series (``shipped_gauges``)."""
+    if not os.path.isfile(path):
+        shipped = shipped_gauges()
+        if path not in shipped:
+            raise ValueError(f"{path}: no such file (the shipped gauge series are "
+                             f"{', '.join(shipped)})")  # fmt: skip
+        path = shipped[path]
+    with open(path) as fh:
+        a, _, header = _read_csv(fh.read(), os.path.basename(path))
+    sd = _standard_errors(a[:, 0], a[:, 1], header)
+    if sd is None:
+        raise ValueError(f"{path}: states no measurement error (add '# value_error_sd = ...' "
+                         "and/or '# time_error_sd = ...' to its header)")  # fmt: skip
+    return Series(kind=GAUGE_DATA, t=a[:, 0], y=a[:, 1], sd=sd, scale=1.0, name=name)
 
 
 def front_rms(t, x, data: Dataset, *, shift: float = 0.0) -> float:

@@ -85,31 +85,33 @@ FRONTS = ("soft", "max", "quantile")
 
 
 class Observer:
-    """observe(config, state) for rollout: a tuple with the front (m) and, with
-    ``height``, the residual height at the left wall (m). Hashable, so it can be a
-    static argument.
+    """observe(config, state) for rollout: a tuple with the front (m), then, with
+    ``height``, the residual height at the left wall (m), then the value of each of
+    ``gauges`` (jaxsph.gauges, checked against the scene; Pa or m). Hashable, so it
+    can be a static argument.
 
     front: "soft" (soft_front at tau_dx), "max" (leading_front) or "quantile"
     (quantile_front with ``count`` particles ahead).
     """
 
     def __init__(self, *, front: str = "soft", tau_dx: float = 0.5, count: int = 0,
-                 height: bool = False):  # fmt: skip
+                 height: bool = False, gauges: tuple = ()):  # fmt: skip
         if front not in FRONTS:
             raise ValueError(f"unknown front {front!r}; choose from {', '.join(FRONTS)}")
         if front == "quantile" and count < 1:
             raise ValueError("the quantile front needs count >= 1 particles ahead")
-        self.key = (front, float(tau_dx), int(count), bool(height))
+        self.key = (front, float(tau_dx), int(count), bool(height), tuple(gauges))
 
     def __call__(self, config: Config, state: State):
-        front, tau_dx, count, height = self.key
+        front, tau_dx, count, height, gauges = self.key
         if front == "max" or (front == "soft" and tau_dx <= 0):
             f = leading_front(config, state)
         elif front == "quantile":
             f = quantile_front(config, state, count)
         else:
             f = soft_front(config, state, tau_dx=tau_dx)
-        return (f, residual_height(config, state)) if height else (f,)
+        out = (f, residual_height(config, state)) if height else (f,)
+        return out + tuple(jnp.asarray(g(config, state), f.dtype) for g in gauges)
 
     def __hash__(self):
         return hash(("observer",) + self.key)
