@@ -10,8 +10,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 
+from calibrate.data import Z_WINDOW
 from calibrate.loss import BOUNDS, FIT_NAMES
 from jaxsph.cli import (
     EXIT_BAD_INPUT,
@@ -32,6 +34,7 @@ from jaxsph.cli import (
     use_every_core,
 )
 from jaxsph.driver import SimulationError
+from jaxsph.scenes.base import enable_precision
 
 #: The parameters a fit or a profile may vary from the command line.
 FIT_PARAMS = FIT_NAMES
@@ -233,7 +236,23 @@ def build_parser():
     f.add_argument(
         "--observables",
         default="front",
-        help="comma list from front, height: the series the likelihood compares",
+        help="comma list from front, height and the names of --gauge-data: the series the "
+        "likelihood compares",
+    )
+    f.add_argument(
+        "--case",
+        default=None,
+        metavar="FILE.toml",
+        help="the scene from this case file (docs/scenes.md), with its gauges, instead of "
+        "the dam break of --dim, --nx and the model options",
+    )
+    f.add_argument(
+        "--gauge-data",
+        action="append",
+        default=None,
+        metavar="NAME=FILE.csv",
+        help="measured t (s), value rows for the case's gauge NAME, with their errors in the "
+        "header (docs/calibration.md); repeat for more gauges",
     )
     f.add_argument(
         "--method",
@@ -305,20 +324,112 @@ def build_parser():
     return p
 
 
+#: The options that a case file (--case) sets instead.
+CASE_SETS = ("dim", "model", "stabilise", "wall_shear", "continuity", "precision", "nx", "dt")
+
+
+def read_case(a):
+    """The Case of ``--case`` (None without one), read and checked; its model,
+    dimension, resolution and precision then fill ``a``. UsageError names an option of
+    the command line that the file sets, or the file's problem."""
+    if getattr(a, "case", None) is None:
+        return None
+    if getattr(a, "case_read", None) is not None:
+        return a.case_read
+    from jaxsph import casefile
+
+    defaults = vars(build_parser().parse_args([a.command or "fit"]))
+    for k in CASE_SETS:
+        if getattr(a, k) != defaults[k]:
+            raise UsageError(f"--{k.replace('_', '-')}: the case file {a.case} sets the model, "
+                             "resolution and time step; change them in the file")  # fmt: skip
+    try:
+        case = casefile.load(a.case)
+    except casefile.CaseError as e:
+        raise UsageError(str(e)) from None
+    a.model, a.dim, a.precision = case.model, case.dim, case.precision
+    nx = case.length_scale / case.dx
+    a.nx = round(nx) if math.isclose(nx, round(nx), rel_tol=1e-9) else nx
+    a.case_read = case
+    return case
+
+
+def _case_scene(a, d):
+    """The scene of the case file ``a.case`` for the dataset ``d``: UsageError where its
+    length scale is not the dataset's column width and the front or height is compared."""
+    from jaxsph import casefile
+
+    case = read_case(a)
+    obs = set(_observables(a, d)) if hasattr(a, "observables") else {"front"}
+    if obs & {"front", "height"} and not math.isclose(case.length_scale, d.L, rel_tol=1e-9):
+        raise UsageError(f"--case {a.case}: its length_scale {case.length_scale:g} m is not the "
+                         f"column width L = {d.L:g} m of --data {d.name}, whose front and "
+                         "height are in units of L")  # fmt: skip
+    enable_precision(case.precision)
+    try:
+        return case.scene()
+    except casefile.CaseError as e:
+        raise UsageError(str(e)) from None
+
+
+def _gauge_data(a, d, gauges):
+    """The dataset ``d`` with the --gauge-data NAME=FILE.csv series added; UsageError
+    for a malformed option, a name not among ``gauges`` (the case's) or a bad file."""
+    from calibrate import data as expdata
+
+    series = []
+    for item in getattr(a, "gauge_data", None) or ():
+        name, eq, path = item.partition("=")
+        name, path = name.strip(), path.strip()
+        if not eq or not name or not path:
+            raise UsageError(f"--gauge-data {item!r}: give NAME=FILE.csv")
+        if name not in gauges:
+            have = f"its gauges are {', '.join(gauges)}" if gauges else "it has no gauges"
+            raise UsageError(f"--gauge-data {name}: not a gauge of the scene ({have}; "
+                             "declare gauges in a case file given by --case)")  # fmt: skip
+        if os.path.isdir(path):
+            raise UsageError(f"--gauge-data {name}: {path} is a folder, not a CSV file")
+        if os.path.exists(path) and not os.path.isfile(path):
+            raise UsageError(f"--gauge-data {name}: {path} is not a regular file")
+        try:
+            series.append(expdata.load_gauge(path, name))
+        except UnicodeDecodeError:
+            raise UsageError(f"--gauge-data {name}: {path} is not a text CSV file") from None
+        except OSError as e:
+            raise UsageError(f"--gauge-data {name}: cannot read {path} ({e.strerror})") from None
+        except ValueError as e:
+            raise UsageError(f"--gauge-data {name}: {e}") from None
+    try:
+        return d.with_gauges(*series)
+    except ValueError as e:
+        raise UsageError(f"--gauge-data: {e}") from None
+
+
 def problem_from_args(a, t_end: float | None = None):
     from calibrate.loss import Problem
     from jaxsph.scenes import dam_break
 
-    overrides = model_args(a)
-    if a.nx < 2:
-        raise UsageError(f"--nx must be at least 2, not {a.nx}")
     d = load_data(a, t_end=t_end)
-    scene = dam_break(
-        dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt, precision=a.precision,
-        physics_overrides=overrides, stabilise=a.stabilise,
-    )  # fmt: skip
-    check_dt(scene, a.dt)
+    case = read_case(a)
+    d = _gauge_data(a, d, [g.name for g in case.gauges] if case else [])
+    if hasattr(a, "observables"):
+        _observables(a, d)
+    if case is not None:
+        scene = _case_scene(a, d)
+    else:
+        overrides = model_args(a)
+        if a.nx < 2:
+            raise UsageError(f"--nx must be at least 2, not {a.nx}")
+        scene = dam_break(
+            dim=a.dim, nx=a.nx, model=a.model, column_width=d.L, dt=a.dt,
+            precision=a.precision, physics_overrides=overrides, stabilise=a.stabilise,
+        )  # fmt: skip
+        check_dt(scene, a.dt)
+    if t_end is not None:
+        d = d.window(t_max=t_end)
     pb = Problem(scene=scene, data=d, t_min=a.t_min, tau_dx=a.tau)
+    if case is not None:  # the front is compared while it is 0.2 L clear of the far wall
+        pb = dataclasses.replace(pb, z_max=case.tank[0] / d.L - (4.0 - Z_WINDOW))
     if len(pb.window.T) < 2:
         raise UsageError("fewer than two data points are left in the window")
     return pb
@@ -328,8 +439,6 @@ def load_data(a, *, t_end: float | None = None):
     """The dataset --data names, windowed to --t-end where given; UsageError names the
     problem: a file that is missing, a folder, not text, or not T,Z rows (with a length
     scale and T increasing), or a window that leaves fewer than two points."""
-    import os
-
     from calibrate import data as expdata
 
     if a.data not in expdata.NAMES and os.path.isdir(a.data):
@@ -397,6 +506,9 @@ def cmd_fit(a) -> int:
     for k in names:
         if k not in FIT_PARAMS:
             raise UsageError(f"cannot fit {k!r}; choose from {', '.join(FIT_PARAMS)}")
+    if a.case is not None and "," in a.data:
+        raise UsageError("--case models one experiment: give a single --data")
+    read_case(a)  # its model decides what can be fitted
     # A parameter whose term the model leaves out has a gradient of exactly zero.
     if "cs" in names and a.model != "les":
         raise UsageError(
@@ -597,10 +709,10 @@ def _fit_joint(a, names) -> int:
     problems = []
     for name in datasets:
         b = argparse.Namespace(**{**vars(a), "data": name})
-        pb = problem_from_args(b)
-        have = [k for k in want if k == "front" or getattr(pb.data, k, None) is not None]
+        d = load_data(b)
+        have = [k for k in want if k == "front" or getattr(d, k, None) is not None]
         b.observables = ",".join(have or ["front"])
-        problems.append(likelihood_problem(pb, b))
+        problems.append(likelihood_problem(problem_from_args(b), b))
     for pb in problems:
         c = pb.scene.config
         print(f"{pb.data.name} (L = {pb.data.L} m): {c.dim}D, nx {a.nx}, {c.n_fluid} fluid "
@@ -642,20 +754,33 @@ def _fit_joint(a, names) -> int:
     return 0
 
 
+def _observables(a, d) -> tuple[str, ...]:
+    """--observables as a tuple, checked against the dataset ``d``: each name once,
+    among front, height (where ``d`` has one) and the names of --gauge-data, every one
+    of which must be compared."""
+    from jaxsph.experiments import SERIES
+
+    obs = tuple(s.strip() for s in a.observables.split(",") if s.strip())
+    gauges = tuple(g.name for g in d.gauges)
+    for k in obs:
+        if k not in SERIES + gauges:
+            raise UsageError(f"--observables: unknown {k!r}; choose from "
+                             f"{', '.join(SERIES + gauges)} (gauges: --gauge-data)")  # fmt: skip
+    if not obs or len(set(obs)) != len(obs):
+        raise UsageError(f"--observables must name each series once: {a.observables!r}")
+    unused = [g for g in gauges if g not in obs]
+    if unused:
+        raise UsageError(f"--gauge-data {unused[0]}: add it to --observables to compare it")
+    if "height" in obs and d.height is None:
+        raise UsageError(f"--observables height: dataset {d.name} has no height series")
+    return obs
+
+
 def likelihood_problem(pb, a):
     """The problem with the ensemble likelihood switched on where the options ask for it
     (more than one member, the height, or a twin with a gate delay); otherwise as is
     (the mean-square fit of the front)."""
-    from jaxsph.experiments import SERIES
-
-    obs = tuple(s.strip() for s in a.observables.split(",") if s.strip())
-    for k in obs:
-        if k not in SERIES:
-            raise UsageError(f"--observables: unknown {k!r}; choose from {', '.join(SERIES)}")
-    if not obs or len(set(obs)) != len(obs):
-        raise UsageError(f"--observables must name front and/or height once: {a.observables!r}")
-    if "height" in obs and pb.data.height is None:
-        raise UsageError(f"--observables height: dataset {pb.data.name} has no height series")
+    obs = _observables(a, pb.data)
     if a.seed < 0:
         raise UsageError(f"--seed must be >= 0, not {a.seed}")
     if a.synthetic_t0 is not None and a.synthetic is None:
@@ -765,7 +890,7 @@ def synthetic_problem(pb, cs_true: float, *, t0: float = 0.0):
 
     Mean-square problems: the unjittered run's front, no noise. Likelihood problems:
     one realisation with another seed (pb.seed + 1, pb.jitter) for every observed
-    series, plus Gaussian noise of the series' stated measurement error (seeded too):
+    series (gauges too), plus Gaussian noise of the series' stated measurement error (seeded too):
     the experiment is one realisation, measured with that error."""
     import numpy as np
 
@@ -787,11 +912,12 @@ def synthetic_problem(pb, cs_true: float, *, t0: float = 0.0):
     new = {}
     for s, h in zip(series(pb), hist, strict=True):
         y = np.interp(s.t - t0, t, h[0]) / s.scale
-        new[s.kind] = y + s.sd * rng.standard_normal(len(y))
+        new[s.label] = y + s.sd * rng.standard_normal(len(y))
     out = dataclasses.replace(d, Z=new.get("front", d.Z), name=tag)
     if "height" in new:
         out = dataclasses.replace(out, height=dataclasses.replace(d.height, y=new["height"]))
-    return dataclasses.replace(pb, data=out, t_min=0.0)
+    gauges = tuple(dataclasses.replace(g, y=new.get(g.name, g.y)) for g in d.gauges)
+    return dataclasses.replace(pb, data=dataclasses.replace(out, gauges=gauges), t_min=0.0)
 
 
 #: Height (NLL units) of the profile panel's view, in thirds.
@@ -812,9 +938,10 @@ def plot_fit(path, pb, h0, h1, theta0, theta1, history, *, band=None, scan=None,
 
     d = pb.window
     scale = math.sqrt(2 * 9.81 / d.L)
-    has_height = band is not None and "height" in pb.observables
-    # A scan fit's history is its profile, drawn in its own panel.
-    n = 1 + has_height + (scan is not None) + (estimate is None)
+    others = [k for k in pb.observables if k != "front"] if band is not None else []
+    # A panel per series besides the front; a scan fit's history is its profile, drawn
+    # in its own panel.
+    n = 1 + len(others) + (scan is not None) + (estimate is None)
     fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4), squeeze=False)
     axes = list(axes[0])
     ax = axes[0]
@@ -830,28 +957,36 @@ def plot_fit(path, pb, h0, h1, theta0, theta1, history, *, band=None, scan=None,
     ax.set_title("surge front")
     if band is not None:
         from calibrate.likelihood import series
+        from jaxsph.gauges import UNITS
 
         t, hist = band
         tt = np.asarray(t) + theta1["t0"]
+        gauges = {g.name: g for g in pb.scene.gauges}
         for s, h in zip(series(pb), hist, strict=True):
             y = np.asarray(h) / s.scale
             m, sd = y.mean(0), (y.std(0, ddof=1) if len(y) > 1 else 0 * y[0])
             front = s.kind == "front"
-            cx = ax if front else axes[1]
-            ts = scale if front else math.sqrt(9.81 / d.L)
+            cx = ax if front else axes[1 + others.index(s.label)]
+            ts = {"front": scale, "height": math.sqrt(9.81 / d.L)}.get(s.kind, 1.0)
             cx.fill_between(tt * ts, m - sd, m + sd, alpha=0.3, color="C2",
                             label=f"ensemble mean +- sd ({len(y)} members)")  # fmt: skip
             cx.errorbar(s.t * ts, s.y, yerr=s.sd, fmt="none", ecolor="k", lw=0.8)
             if not front:
                 cx.plot(tt * ts, m, color="C2")
                 cx.plot(s.t * ts, s.y, "ko", ms=4, label=d.name)
-                cx.set_xlabel("tau = t sqrt(g/a)")
-                cx.set_ylabel("H = h / (n^2 a)")
-                cx.set_title("residual column height")
+                if s.kind == "height":
+                    cx.set_xlabel("tau = t sqrt(g/a)")
+                    cx.set_ylabel("H = h / (n^2 a)")
+                    cx.set_title("residual column height")
+                else:
+                    g = gauges[s.name]
+                    cx.set_xlabel("t (s)")
+                    cx.set_ylabel(f"{s.name} ({UNITS[g.kind]})")
+                    cx.set_title(f"gauge {s.name}: {g.kind}")
                 cx.legend(fontsize=8)
     ax.legend(fontsize=8)
     if scan is not None:
-        px = axes[1 + has_height]
+        px = axes[1 + len(others)]
         order = np.argsort(scan.cs)
         b = 1.0 if estimate is None else estimate.birge
         f = scan.nll / b
