@@ -21,6 +21,8 @@ tank_module = importlib.import_module("jaxsph.scenes.tank")
 
 RUN = ["jaxsph", "run", "dam-break"]
 FIT = ["calibrate", "fit"]
+MM_CASE = FIT + ["--case", "martin_moyce_n2_2d.toml", "--data", "martin-moyce-1952-n2"]
+MM_COLUMN = "martin-moyce-1952-n2-column.csv"
 
 CASES = [
     # Not numbers, NaN and inf.
@@ -135,6 +137,19 @@ CASES = [
     (RUN[:2] + ["{tmp}/gauge_axis.toml"], "gauges.f.axis: must be one of 'x', 'y', not 'z'"),
     (RUN[:2] + ["{tmp}/settle_kind.toml"], "start.settle: must be true or false, not an integer 1"),
     (RUN[:2] + ["{tmp}/start_key.toml"], "start.jitter"),
+    # Gauges as observables of a fit (MM_CASE: a shipped case with the gauge 'column').
+    (FIT + ["--gauge-data", "column"], "--gauge-data 'column': give NAME=FILE.csv"),
+    (FIT + ["--gauge-data", "p=x.csv"], "--gauge-data p: not a gauge of the scene"),
+    (MM_CASE + ["--gauge-data", "column={tmp}/gone.csv"], "{tmp}/gone.csv: no such file"),
+    (MM_CASE + ["--gauge-data", "column={tmp}/noerr.csv"], "states no measurement error"),
+    (MM_CASE + ["--gauge-data", "column={tmp}/binary.csv"], "is not a text CSV file"),
+    (MM_CASE + ["--gauge-data", "column={tmp}"], "is a folder, not a CSV file"),
+    (MM_CASE + ["--observables", "front,p"], "--observables: unknown 'p'"),
+    (MM_CASE + ["--gauge-data", "column=" + MM_COLUMN], "add it to --observables"),
+    (MM_CASE + ["--nx", "20"], "--nx: the case file martin_moyce_n2_2d.toml sets the model"),
+    (FIT + ["--case", "martin_moyce_n2_2d.toml"], "is not the column width L = 0.146 m"),
+    (FIT + ["--case", "{tmp}/nothere.toml"], "{tmp}/nothere.toml: no such case file"),
+    (MM_CASE + ["--data", "koshizuka-oka-1996,martin-moyce-1952-n2"], "give a single --data"),
     # Settling needs water at rest.
     (RUN + ["--settle"], "--settle needs water at rest (hydrostatic), not dam-break"),
     (RUN[:2] + ["hydrostatic", "--settle-seed", "3"], "--settle-seed needs --settle"),
@@ -224,6 +239,7 @@ def _files(tmp):
     (tmp / "one.csv").write_text(header + "T,Z\n0.0,1.0\n")
     (tmp / "backwards.csv").write_text(header + "T,Z\n0.0,1.0\n0.5,1.2\n0.4,1.3\n")
     (tmp / "nolength.csv").write_text("T,Z\n0.0,1.0\n0.5,1.2\n1.0,1.5\n")
+    (tmp / "noerr.csv").write_text("t_s,h_m\n0.05,0.1\n0.1,0.08\n")
     for name, (line, new) in _BAD_CASES.items():
         assert _CASE.count(line + "\n") == 1, line
         (tmp / f"{name}.toml").write_text(_CASE.replace(line + "\n", new + "\n"))

@@ -56,6 +56,27 @@ def test_shipped_file_builds_the_builtin_scene(name, build):
     assert scene.meta["case_toml"] == open(casefile.shipped()[name]).read()
 
 
+def test_martin_moyce_file_is_the_calibrations_scene_with_a_column_gauge():
+    """martin_moyce_n2_2d.toml builds the scene of ``calibrate fit --data
+    martin-moyce-1952-n2`` (nx 10, float64) to rounding, plus the gauge: the file's
+    lengths (4a = 0.2286 m) and the builder's (4 * 0.05715) differ in the last bit."""
+    scene = casefile.load("martin_moyce_n2_2d.toml").scene()
+    base = dam_break(nx=10, column_width=0.05715, precision="float64")
+    assert scene.meta["scene"] == "martin-moyce-n2"
+    c, b = scene.config, base.config
+    assert (c.dim, c.n_fluid, c.n_wall, c.dt, c.rebuild_every) == (
+        b.dim, b.n_fluid, b.n_wall, b.dt, b.rebuild_every)  # fmt: skip
+    for k in ("dx", "h", "mass", "c0"):
+        assert getattr(c, k) == pytest.approx(getattr(b, k), rel=1e-14), k
+    np.testing.assert_allclose(scene.state.position, base.state.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(scene.state.density, base.state.density, rtol=1e-14)
+    np.testing.assert_allclose(scene.walls, base.walls, rtol=0, atol=1e-15)
+    assert scene.params.as_dict() == base.params.as_dict()
+    (column,) = scene.gauges
+    assert column.kind == "height" and column.name == "column"
+    assert column.position == (0.0, 0.0)
+
+
 def test_dam_break_file_runs_the_same_front():
     case = _shipped("dam_break_2d.toml", **{"particles =": "particles = 6"})
     a = simulate(case.scene(), t_end=0.04, save_every=0.02)
