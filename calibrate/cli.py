@@ -387,18 +387,7 @@ def _gauge_data(a, d, gauges):
             have = f"its gauges are {', '.join(gauges)}" if gauges else "it has no gauges"
             raise UsageError(f"--gauge-data {name}: not a gauge of the scene ({have}; "
                              "declare gauges in a case file given by --case)")  # fmt: skip
-        if os.path.isdir(path):
-            raise UsageError(f"--gauge-data {name}: {path} is a folder, not a CSV file")
-        if os.path.exists(path) and not os.path.isfile(path):
-            raise UsageError(f"--gauge-data {name}: {path} is not a regular file")
-        try:
-            series.append(expdata.load_gauge(path, name))
-        except UnicodeDecodeError:
-            raise UsageError(f"--gauge-data {name}: {path} is not a text CSV file") from None
-        except OSError as e:
-            raise UsageError(f"--gauge-data {name}: cannot read {path} ({e.strerror})") from None
-        except ValueError as e:
-            raise UsageError(f"--gauge-data {name}: {e}") from None
+        series.append(_read_data(f"--gauge-data {name}", path, expdata.load_gauge, path, name))
     try:
         return d.with_gauges(*series)
     except ValueError as e:
@@ -435,22 +424,29 @@ def problem_from_args(a, t_end: float | None = None):
     return pb
 
 
+def _read_data(option: str, path: str, load, *args, shipped=()):
+    """load(*args) of the data file ``path`` that ``option`` names (or of a shipped name);
+    UsageError for a folder, a file that is not UTF-8 text or cannot be read, and the
+    ValueError of a malformed one."""
+    if path not in shipped and os.path.isdir(path):
+        raise UsageError(f"{option} {path} is a folder, not a CSV file")
+    try:
+        return load(*args)
+    except UnicodeDecodeError:
+        raise UsageError(f"{option} {path} is not a text CSV file (it is not UTF-8)") from None
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot read it ({e.strerror})") from None
+    except ValueError as e:
+        raise UsageError(f"{option}: {e}") from None
+
+
 def load_data(a, *, t_end: float | None = None):
     """The dataset --data names, windowed to --t-end where given; UsageError names the
     problem: a file that is missing, a folder, not text, or not T,Z rows (with a length
     scale and T increasing), or a window that leaves fewer than two points."""
     from calibrate import data as expdata
 
-    if a.data not in expdata.NAMES and os.path.isdir(a.data):
-        raise UsageError(f"--data {a.data} is a folder, not a CSV file")
-    try:
-        d = expdata.load(a.data, a.length)
-    except UnicodeDecodeError:
-        raise UsageError(f"--data {a.data} is not a text CSV file (it is not UTF-8)") from None
-    except OSError as e:
-        raise UsageError(f"--data {a.data}: cannot read it ({e.strerror})") from None
-    except ValueError as e:
-        raise UsageError(f"--data: {e}") from None
+    d = _read_data("--data", a.data, expdata.load, a.data, a.length, shipped=expdata.NAMES)
     if t_end is not None:
         d = d.window(t_max=t_end)
         if len(d.T) < 2:

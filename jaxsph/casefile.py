@@ -307,8 +307,7 @@ def loads(text: str, *, source: str = "<case>") -> Case:
         dx = named[across] / particles
     res.done(("dx", "particles", "across"))
 
-    snap = _snapper(dx)
-    length, height, width = snap(length), snap(height), snap(width)
+    length, height, width = (snap(v, dx) for v in (length, height, width))
     extent = (length, height, width)[:dim]
     blocks = [_lattice_box(source, f"fluid[{i}]", b, dx=dx, extent=extent)
               for i, b in enumerate(boxes)]  # fmt: skip
@@ -349,10 +348,6 @@ def _scene_name(v):
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", v):
         raise _Bad(f"must be letters, digits, '-', '_' or '.', not {v!r}")
     return v
-
-
-def _snapper(dx: float):
-    return lambda v: snap(v, dx)
 
 
 def _faces(t: _Table, dim: int) -> dict:
