@@ -732,6 +732,8 @@ def _fit_joint(a, names) -> int:
         print(f"  t0 {pb.data.name}: {1e3 * ek.t0:.2f} +- {1e3 * ek.t0_std:.2f} ms   corr "
               f"with C_S {ek.corr:+.2f}   chi^2 / dof {ek.birge:.1f}"
               + (" (its NLL divided by it)" if ek.birge > 1 else ""))  # fmt: skip
+    if a.plot:
+        plot_joint(a.plot, problems, scans, joint, e)
     _write_json(
         a.json,
         {"cs": e.cs, "cs_std": e.cs_std, "cs_laplace": e.cs_laplace, "cs_mc": e.cs_mc,
@@ -748,6 +750,38 @@ def _fit_joint(a, names) -> int:
          "seconds": seconds, "nx": a.nx, "dim": a.dim, "fitted": names},
     )  # fmt: skip
     return 0
+
+
+def plot_joint(path, problems, scans, joint, estimate) -> None:
+    """The joint fit's profiles: each experiment's NLL (t0 profiled, divided by its
+    Birge ratio) and their sum, each less its minimum, with C_S +- sigma."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from calibrate.uncertainty import birge_ratio
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for pb, sc in zip(problems, scans, strict=True):
+        order, b = np.argsort(sc.cs), birge_ratio(sc)
+        f = np.asarray(sc.nll) / b
+        ax.plot(sc.cs[order], (f - f.min())[order], "o-", ms=3,
+                label=f"{pb.data.name} ({'+'.join(pb.observables)}), NLL / {b:.1f}")  # fmt: skip
+    order = np.argsort(joint.cs)
+    f = np.asarray(joint.nll)
+    ax.plot(joint.cs[order], (f - f.min())[order], "k-", lw=2, label="sum")
+    ax.axvspan(estimate.cs - estimate.cs_std, estimate.cs + estimate.cs_std, color="C3",
+               alpha=0.15, label=f"C_S = {estimate.cs:.3f} +- {estimate.cs_std:.3f}")  # fmt: skip
+    ax.axhline(0.5, color="k", lw=0.8, ls="--")
+    ax.set_ylim(-1, max(5.0, min(3 * SMOOTH_PLOT, 1.1 * float(np.max(f - f.min())))))
+    ax.set_xlabel("C_S")
+    ax.set_ylabel("profile NLL - min (t0 profiled per experiment)")
+    ax.set_title("joint fit: one C_S, a t0 per experiment (dashed: 1 sigma)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
 
 
 def _observables(a, d) -> tuple[str, ...]:

@@ -325,7 +325,7 @@ def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
     """The command line's default method end to end at nx = 5 (2 members, 3 + 3 C_S
     values): C_S +- sigma inside the bounds, the Birge ratio of the Martin & Moyce
     misfit (far above 1 at this resolution), the scanned profile; and the joint fit of
-    both datasets, one C_S and a t0 each."""
+    both datasets, one C_S and a t0 each, with its figure of the profiles."""
     import json
 
     from calibrate.cli import main
@@ -339,10 +339,11 @@ def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
     assert res["method"] == "scan" and 0 <= res["cs"] <= 0.4
     assert 0 < res["cs_std"] < 0.4 and res["cs_mc"] >= 0 and res["birge"] > 1
     assert len(res["profile"]["cs"]) >= 5 and res["t0_std"] > 0
-    joint = tmp_path / "joint.json"
+    joint, figure = tmp_path / "joint.json", tmp_path / "joint.png"
     rc = main(["fit", *small, "--data", "koshizuka-oka-1996,martin-moyce-1952-n2",
-               "--observables", "front,height", "--json", str(joint)])  # fmt: skip
-    assert rc == 0
+               "--observables", "front,height", "--json", str(joint), "--plot",
+               str(figure)])  # fmt: skip
+    assert rc == 0 and figure.stat().st_size > 0
     both = json.loads(joint.read_text())
     assert set(both["t0"]) == {"koshizuka-oka-1996", "martin-moyce-1952-n2"}
     assert both["observables"] == [["front"], ["front", "height"]]
