@@ -111,9 +111,8 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table, *
     def rate(s, maxima=False):
         # The arithmetic runs in the velocity's precision. Precision 'mixed' holds the
         # positions and densities in float64 over float32 arithmetic
-        # (scenes.base.with_arithmetic); in the others this cast does nothing.
-        s = State(s.position.astype(s.velocity.dtype), s.velocity,
-                  s.density.astype(s.velocity.dtype))  # fmt: skip
+        # (scenes.base.with_arithmetic): they enter physics.partners as they are, which
+        # rounds them after the pair differences and the equation of state.
         return rates(config, params, _full(config, s), walls, table, rows=s, axis_name=axis,
                      maxima=maxima)  # fmt: skip
 

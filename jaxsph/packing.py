@@ -21,7 +21,7 @@ equations to ``tol``: the particles start at rest with the densities they settle
 and nothing seeds a departure. In float64 every model then stays at rest for 10 s
 (2D, nx = 10 and 20); in float32 the models with XSPH still leave rest. Precision
 'mixed' (float32 arithmetic over a float64 state, settled in float64) holds them at
-nx = 10, and not `les` at nx = 20 (docs/stability.md).
+nx = 10, and neither `xsph` nor `les` at nx = 20 (docs/stability.md).
 
 The relaxation runs in float64 from the scene's start and constants, and the packing
 is cast to the scene's precision. Packings are cached within a process by everything

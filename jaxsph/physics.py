@@ -74,12 +74,16 @@ class Pairs(NamedTuple):
     valid: jax.Array  # a real partner at r > 0
 
 
-def pair_geometry(config: Config, x_a, x_b: Vec, mask) -> Pairs:
+def pair_geometry(config: Config, x_a, x_b: Vec, mask, *, dtype=None) -> Pairs:
     """Kernel values and gradients for every table entry (double-where safe at r = 0).
 
     x_a: (N, d) the rows' positions; x_b: the partners' positions, per component.
+    dtype: the arithmetic's precision, to which r_ab is rounded after the difference
+    (None: the positions').
     """
     r_ab = _minus(x_a, x_b)
+    if dtype is not None:
+        r_ab = tuple(r.astype(dtype) for r in r_ab)
     r2_raw = _dot(r_ab, r_ab)
     valid = mask & (r2_raw > 0.0)
     r2 = jnp.where(valid, r2_raw, 1.0)
@@ -208,24 +212,36 @@ class Partners(NamedTuple):
     pr_b: jax.Array  # p_b / rho_b^2
     vr: jax.Array  # v_ab . r_ab
     pairs: Pairs
+    pr_a: jax.Array  # p_a / rho_a^2
 
 
 def partners(config: Config, state: State, walls, table: Table, *, rows: State | None = None):
     """Gather the partners of ``table``'s rows (``rows``, all of ``state`` by default):
     fluid particles and ghosts (boundary.py), with their pair geometry. The EOS power
     is taken per particle, not per pair; a field that a caller leaves unused is not
-    computed under jit."""
+    computed under jit.
+
+    The arithmetic runs in the velocity's precision. Positions and densities held in
+    float64 under float32 arithmetic (precision 'mixed') are rounded only after the
+    differences r_ab = x_a - x_b (whose float32 rounding at x = 0.3 m is 3e-8 m, 4e-6
+    dx at nx = 20) and the equation of state. On the nx = 20 still tank (c0 = 16.9 m/s)
+    the Tait power of the float32-rounded densities is off by up to 3.2e-2 Pa (7 ulp of
+    rho), 3e-4 of the hydrostatic pressure step across h; p / rho^2 taken in float64
+    and then rounded is off by 5.7e-5 Pa (tests/test_precision.py)."""
     d = config.dim
     solid = (table.solid_index, table.solid_mask) if config.n_solid else None
     pos, vel, rho = boundary.extend(config, state, walls, table.ghosts, solid=solid)
+    dtype = vel.dtype
     columns = [pos[:, i] for i in range(d)] + [vel[:, i] for i in range(d)]
-    gathered = _gather(columns + [rho, pressure(config, rho) / rho**2], table.index)
+    pr = pressure(config, rho) / rho**2
+    gathered = _gather(columns + [rho.astype(dtype), pr.astype(dtype)], table.index)
     x_b, v_b = tuple(gathered[:d]), tuple(gathered[d : 2 * d])
     x_a, v_a, rho_a = rows if rows is not None else state
-    pairs = pair_geometry(config, x_a, x_b, table.mask)
+    pr_a = (pressure(config, rho_a) / rho_a**2).astype(dtype)
+    pairs = pair_geometry(config, x_a, x_b, table.mask, dtype=dtype)
     v_ab = _minus(v_a, v_b)
-    return Partners(x_a, v_a, rho_a, v_b, v_ab, gathered[2 * d], gathered[2 * d + 1],
-                    _dot(v_ab, pairs.r_ab), pairs)  # fmt: skip
+    return Partners(x_a.astype(dtype), v_a, rho_a.astype(dtype), v_b, v_ab, gathered[2 * d],
+                    gathered[2 * d + 1], _dot(v_ab, pairs.r_ab), pairs, pr_a)  # fmt: skip
 
 
 def _eddy_viscosity(config: Config, params: Params, table: Table, p: Partners):
@@ -268,11 +284,10 @@ def rates(
     ph = config.physics
     m = config.mass
     p = partners(config, state, walls, table, rows=rows)
-    x_a, v_a, rho_a, _, v_ab, rho_b, pr_b, vr, pairs = p
+    x_a, v_a, rho_a, _, v_ab, rho_b, pr_b, vr, pairs, pr_a = p
 
     # Every pair term is a coefficient times grad W, v_ab or r_ab, summed over partners.
     # The pressure gradient (eq. 20).
-    pr_a = pressure(config, rho_a) / rho_a**2
     c_grad = jnp.where(pairs.valid, -m * (pr_a[:, None] + pr_b), 0.0)
     c_vel = None
     nu_t = None

@@ -49,3 +49,23 @@ def test_a_case_file_can_ask_for_mixed():
     sc = casefile.loads(text, source="mixed.toml").scene()
     assert sc.meta["precision"] == "mixed"
     assert sc.state.position.dtype == jnp.float64 and sc.state.velocity.dtype == jnp.float32
+
+
+def test_a_mixed_scene_takes_the_equation_of_state_of_its_float64_density():
+    """The pressure term p / rho^2 of a mixed scene's particles, against the float64
+    value of the same densities: the Tait power of the float32-rounded densities is
+    off by up to 3.2e-2 Pa on this tank (7 ulp of rho); taken in float64 and then
+    rounded, p / rho^2 is off by 5.7e-5 Pa, its own last digit."""
+    from jaxsph.physics import partners, pressure
+
+    sc = hydrostatic(nx=20, model="les", precision="mixed")
+    s = sc.state
+    table = neighbor_table(sc.config, s, sc.walls)
+    s32 = s._replace(position=s.position.astype(jnp.float32))
+    got = np.asarray(partners(sc.config, s32, sc.walls, table).pr_a, np.float64)
+    rho = np.asarray(s.density, np.float64)
+    want = np.asarray(pressure(sc.config, jnp.asarray(rho))) / rho**2
+    err_pa = np.max(np.abs(got - want) * rho**2)
+    p_max = float(np.max(want * rho**2))
+    assert p_max > 1000.0  # the bed of a 0.146 m deep tank
+    assert err_pa < 2e-3, err_pa

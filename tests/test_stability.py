@@ -64,15 +64,15 @@ def test_mixed_precision_holds_the_still_tank_that_float32_lets_go():
     """float32 `les` from a settled start (nx = 10, seed 1) leaves rest at about 6e-4
     sqrt(g H0) by 1 s (float64: 2e-7): its steps, dt v ~ 1e-9 m, are rounded into
     positions whose last digit is 3e-8 m. Precision 'mixed' (the same float32 pair sums
-    over float64 positions and densities, settled in float64) stays at 7e-6
-    (docs/stability.md)."""
+    over float64 positions and densities, settled in float64, rounded after the pair
+    differences and the equation of state) stays below 1e-6 (docs/stability.md)."""
     case = dict(kind="still", dim=2, nx=10, model="les", precision="float32", t_end=1.0,
                 scene={"settle": True, "settle_seed": 1})  # fmt: skip
     plain = run_case(case, frame_every=0.5)
     wide = run_case(dict(case, precision="mixed"), frame_every=0.5)
     assert plain["error"] is None and wide["error"] is None
     assert plain["max_v"] > 3e-4, plain["vmax_over_sqrt_gH0"]
-    assert wide["max_v"] < 2e-5, wide["vmax_over_sqrt_gH0"]
+    assert wide["max_v"] < 5e-6, wide["vmax_over_sqrt_gH0"]
 
 
 def _unsettled(*args, **kwargs):
