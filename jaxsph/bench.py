@@ -12,6 +12,7 @@ and K) timed in the same process: the practical limit on this machine.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -381,11 +382,8 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
             raise RuntimeError(f"the {m}-member run overflowed its neighbour lists")
         return time.perf_counter() - t
 
-    compile_s = {m: once(m) for m in (1, members)}
-    best = {1: math.inf, members: math.inf}
-    for _ in range(repeats):
-        for m in (1, members):
-            best[m] = min(best[m], once(m))
+    compile_s, best = _alternate({m: functools.partial(once, m) for m in (1, members)},
+                                 repeats)  # fmt: skip
     rate = {m: m * c.n_fluid * steps / best[m] for m in best}
     return {"kind": "ensemble", "dim": 2, "nx": nx, "model": "les", "precision": precision,
             "members": members, "t_end": n_blocks * c.rebuild_every * c.dt, "steps": steps,
@@ -394,6 +392,81 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
             "ensemble_member_particle_steps_per_s": rate[members],
             "ratio": rate[members] / rate[1], "repeats": repeats,
             "devices": len(jax.devices())}  # fmt: skip
+
+
+def _alternate(runs: dict, repeats: int) -> tuple[dict, dict]:
+    """({label: first call's s}, {label: fastest of ``repeats`` calls' s}) of each of
+    ``runs`` (label -> a callable returning its seconds): all called once (the compile),
+    then in turn, so that the machine's drift reaches every label alike."""
+    first = {k: f() for k, f in runs.items()}
+    best = dict.fromkeys(runs, math.inf)
+    for _ in range(repeats):
+        for k, f in runs.items():
+            best[k] = min(best[k], f())
+    return first, best
+
+
+def mixed_row(*, nx: int, t_end: float = ENSEMBLE_T_END, repeats: int = 3) -> dict:
+    """The 2D dam break (`les`) to ``t_end`` in precision float32 against 'mixed'
+    (float32 arithmetic over float64 positions and densities): both compiled first,
+    then timed alternately ``repeats`` times in this process, the fastest of each
+    kept. Reports particle-steps per second of each and their ratio (mixed / float32)."""
+    import jax
+    import numpy as np
+
+    from jaxsph.integrate import rollout
+    from jaxsph.observables import Observer
+    from jaxsph.scenes import dam_break
+    from jaxsph.scenes.base import enable_precision
+
+    enable_precision("mixed")
+    obs = Observer()
+    runs, scenes = {}, {}
+    for p in ("float32", "mixed"):
+        sc = scenes[p] = dam_break(nx=nx, model="les", precision=p)
+        c = sc.config
+        n_blocks = int(math.ceil(t_end / (c.dt * c.rebuild_every)))
+        fn = jax.jit(functools.partial(rollout, c, sc.params, n_blocks=n_blocks, observe=obs))
+
+        def once(fn=fn, sc=sc, p=p):
+            t = time.perf_counter()
+            flags = jax.block_until_ready(fn(sc.state, sc.walls))[2]
+            if int(np.bitwise_or.reduce(np.atleast_1d(np.asarray(flags)))):
+                raise RuntimeError(f"the {p} run overflowed its neighbour lists")
+            return time.perf_counter() - t
+
+        runs[p] = once
+    first, best = _alternate(runs, repeats)
+    c = scenes["float32"].config
+    steps = int(math.ceil(t_end / (c.dt * c.rebuild_every))) * c.rebuild_every
+    rate = {p: c.n_fluid * steps / best[p] for p in best}
+    return {"kind": "mixed", "dim": 2, "nx": nx, "model": "les", "t_end": steps * c.dt,
+            "steps": steps, "n_fluid": c.n_fluid, "float32_s": best["float32"],
+            "mixed_s": best["mixed"], "first_call_s": first,
+            "float32_particle_steps_per_s": rate["float32"],
+            "mixed_particle_steps_per_s": rate["mixed"],
+            "ratio": rate["mixed"] / rate["float32"], "repeats": repeats,
+            "devices": len(jax.devices())}  # fmt: skip
+
+
+def mixed_main(a) -> int:
+    """``jaxsph bench --mixed``: mixed_row for each --nx (default 20), printed and
+    written (--json) after every row."""
+    mach = machine()
+    rows = []
+    for n in [int(v) for v in (a.nx or "20").split(",")]:
+        print(f"2D nx {n} les: float32 against mixed, alternating", flush=True)
+        row = mixed_row(nx=n)
+        rows.append(row)
+        print(f"    float32 {row['float32_s']:.2f} s, mixed {row['mixed_s']:.2f} s: "
+              f"{row['float32_particle_steps_per_s'] / 1e6:.3f} against "
+              f"{row['mixed_particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, ratio "
+              f"{row['ratio']:.2f}", flush=True)  # fmt: skip
+        if a.json:
+            from jaxsph.io import write_json
+
+            write_json(a.json, {"machine": mach, "command": "jaxsph bench --mixed", "rows": rows})
+    return 0
 
 
 def ensemble_main(a) -> int:
@@ -458,8 +531,12 @@ def main(a) -> int:
         else:
             print(json.dumps(run_row(spec)))
         return 0
+    if a.members and a.mixed:
+        raise ValueError("--members and --mixed are two different benchmarks: give one")
     if a.members:
         return ensemble_main(a)
+    if a.mixed:
+        return mixed_main(a)
     nx = _subset("nx", a.nx, (QUICK if a.quick else FULL)["2d_nx"])
     precisions = _subset("precisions", a.precisions, FULL["precisions"])
     models = _subset("models", a.models, FULL["models"])

@@ -412,6 +412,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="instead of the matrix: one run against an ensemble of M members (2D les, "
         "--nx default 20), timed alternately in one process",
     )
+    b.add_argument(
+        "--mixed",
+        action="store_true",
+        help="instead of the matrix: precision float32 against mixed (2D les, --nx default "
+        "20), timed alternately in one process",
+    )
     b.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON here")
     b.add_argument("--markdown", default=None, metavar="FILE", help="write a Markdown table here")
     b.add_argument(

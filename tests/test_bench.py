@@ -56,6 +56,7 @@ def test_rows_not_started_by_the_deadline_are_listed(tmp_path, capsys):
         (["--precisions", "float16"], "not 'float16'"),
         (["--models", "les,k-eps"], "--models takes a comma list from sph,xsph,les, not 'k-eps'"),
         (["--deadline", "-1"], "deadline must be >= 0"),
+        (["--mixed", "--members", "4"], "--members and --mixed are two different benchmarks"),
     ],
 )
 def test_bad_bench_input_is_one_line_and_exit_2(args, needle, capsys):
@@ -93,3 +94,16 @@ def test_an_ensemble_row_counts_every_members_steps():
     assert row["single_member_particle_steps_per_s"] == pytest.approx(n / row["single_s"])
     assert row["ensemble_member_particle_steps_per_s"] == pytest.approx(2 * n / row["ensemble_s"])
     assert row["ratio"] == pytest.approx(2 * row["single_s"] / row["ensemble_s"])
+
+
+def test_a_mixed_row_times_float32_and_mixed_over_the_same_steps():
+    """2D nx = 6 to 0.02 s: both precisions run the dam break's steps, and each side's
+    rate is particles x steps over its own time (speed itself is not asserted)."""
+    row = bench.mixed_row(nx=6, t_end=0.02, repeats=1)
+    c = dam_break(nx=6, model="les").config
+    assert row["n_fluid"] == c.n_fluid == 72 and row["steps"] % c.rebuild_every == 0
+    assert row["steps"] * c.dt == pytest.approx(0.02, abs=c.rebuild_every * c.dt)
+    n = row["n_fluid"] * row["steps"]
+    assert row["float32_particle_steps_per_s"] == pytest.approx(n / row["float32_s"])
+    assert row["mixed_particle_steps_per_s"] == pytest.approx(n / row["mixed_s"])
+    assert row["ratio"] == pytest.approx(row["float32_s"] / row["mixed_s"])
