@@ -347,6 +347,9 @@ def read_case(a):
         case = casefile.load(a.case)
     except casefile.CaseError as e:
         raise UsageError(str(e)) from None
+    if case.precision not in ("float32", "float64"):
+        raise UsageError(f"--case {a.case}: model.precision {case.precision!r}: calibrate "
+                         "runs float32 or float64")  # fmt: skip
     a.model, a.dim, a.precision = case.model, case.dim, case.precision
     nx = case.length_scale / case.dx
     a.nx = round(nx) if math.isclose(nx, round(nx), rel_tol=1e-9) else nx

@@ -150,6 +150,7 @@ CASES = [
     (FIT + ["--case", "martin_moyce_n2_2d.toml"], "is not the column width L = 0.146 m"),
     (FIT + ["--case", "{tmp}/nothere.toml"], "{tmp}/nothere.toml: no such case file"),
     (MM_CASE + ["--data", "koshizuka-oka-1996,martin-moyce-1952-n2"], "give a single --data"),
+    (FIT + ["--case", "{tmp}/fit_mixed.toml"], "calibrate runs float32 or float64"),
     # Settling needs water at rest.
     (RUN + ["--settle"], "--settle needs water at rest (hydrostatic), not dam-break"),
     (RUN[:2] + ["hydrostatic", "--settle-seed", "3"], "--settle-seed needs --settle"),
@@ -192,6 +193,7 @@ def _before(line: str, extra: str) -> tuple[str, str]:
 
 #: Bad case files: {name: (the lines of _CASE to change, what replaces them)}.
 _BAD_CASES = {
+    "fit_mixed": ('name = "les"', 'name = "les"\nprecision = "mixed"'),
     "syntax": ("[tank]", "[tank"),
     "no_t_end": ("t_end = 1.0", ""),
     "no_fluid": ("[[fluid]]\nsize = [0.146, 0.292]", ""),
