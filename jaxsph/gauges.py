@@ -59,10 +59,11 @@ def _near(config: Config, point, *, reach: float, free_axes=()):
     return keep
 
 
-def _points(config: Config, state: State, *, images, solids=(), offset=()):
+def _points(config: Config, state: State, *, images, solids=(), solid_index=()):
     """Positions (P, d) and densities (P,) of the fluid, its ghosts through ``images``
     and the obstacles' particles at ``solids`` (their densities, as boundary.solid_density
-    gives them; ``offset`` their Config.solid_offset under Physics.obstacle 'summation')."""
+    gives them; ``solid_index`` their indices among the obstacles' particles, which pick
+    their Config.solid_offset under Physics.obstacle 'summation')."""
     pos, rho = [state.position], [state.density]
     for image in images:
         p, _, r = boundary.ghosts_of(config, image, position=state.position,
@@ -73,6 +74,7 @@ def _points(config: Config, state: State, *, images, solids=(), offset=()):
         x_s = jnp.asarray(solids, state.position.dtype)
         r2 = jnp.sum((x_s[:, None, :] - state.position[None, :, :]) ** 2, axis=-1)
         index = jnp.broadcast_to(jnp.arange(config.n_fluid), r2.shape)
+        offset = np.asarray(config.solid_offset)[list(solid_index)] if config.solid_offset else ()
         rho_s = boundary.solid_density(config, state, x_s, index=index,
                                        mask=r2 < (2.0 * config.h) ** 2, offset=offset)  # fmt: skip
         pos.append(x_s)
@@ -94,12 +96,13 @@ class Pressure:
     name: str
     position: tuple[float, ...]
     solids: tuple = ()  # the obstacles' particles within 2h (filled in by check)
-    offset: tuple = ()  # their Config.solid_offset (check)
+    solid_index: tuple = ()  # their indices among the obstacles' particles (check)
     kind: ClassVar[str] = "pressure"
 
     def __call__(self, config: Config, state: State):
         images = _near(config, self.position, reach=2.0 * config.h)
-        x, rho = _points(config, state, images=images, solids=self.solids, offset=self.offset)
+        x, rho = _points(config, state, images=images, solids=self.solids,
+                         solid_index=self.solid_index)  # fmt: skip
         point = jnp.asarray(self.position, x.dtype)[None]
         vw = _kernel(config, samples=point, points=x)[0] * config.mass / rho
         total = jnp.sum(vw)
@@ -119,7 +122,7 @@ class Height:
     position: tuple[float, ...]
     top: float | None = None
     solids: tuple = ()  # the obstacles' particles within 2h of the line (check)
-    offset: tuple = ()  # their Config.solid_offset (check)
+    solid_index: tuple = ()  # their indices among the obstacles' particles (check)
     kind: ClassVar[str] = "height"
 
     def __call__(self, config: Config, state: State):
@@ -127,7 +130,8 @@ class Height:
         ds = 0.5 * config.dx
         n = max(2, math.ceil((self.top - y0) / ds) + 1)
         images = _near(config, self.position, reach=2.0 * config.h, free_axes=(1,))
-        x, rho = _points(config, state, images=images, solids=self.solids, offset=self.offset)
+        x, rho = _points(config, state, images=images, solids=self.solids,
+                         solid_index=self.solid_index)  # fmt: skip
         ys = y0 + ds * jnp.arange(n, dtype=x.dtype)
         base = jnp.asarray(self.position, x.dtype)
         samples = jnp.broadcast_to(base, (n, config.dim)).at[:, 1].set(ys)
@@ -191,7 +195,8 @@ def evaluate(config: Config, state: State, *, gauges):
 def _solids_near(scene, gauge) -> tuple[tuple, tuple]:
     """The obstacles' particles within 2h of a pressure gauge's point, or of a height
     gauge's line, as a tuple of points (static: obstacles do not move), and their
-    Config.solid_offset (empty where the scene has none)."""
+    indices among the obstacles' particles (so that a gauge reads the offsets of the
+    config it is evaluated with, a settled one's too)."""
     c = scene.config
     if not c.n_solid:
         return (), ()
@@ -201,8 +206,8 @@ def _solids_near(scene, gauge) -> tuple[tuple, tuple]:
     if isinstance(gauge, Height):  # the distance to the segment from the point to top
         d[:, 1] = np.maximum(d[:, 1] - (gauge.top - gauge.position[1]), np.minimum(d[:, 1], 0))
     near = np.sum(d * d, axis=1) < reach * reach
-    offset = tuple(np.asarray(c.solid_offset)[near].tolist()) if c.solid_offset else ()
-    return tuple(tuple(float(v) for v in p) for p in x[near]), offset
+    index = tuple(int(i) for i in np.flatnonzero(near))
+    return tuple(tuple(float(v) for v in p) for p in x[near]), index
 
 
 def check(gauges, scene) -> tuple:
@@ -238,7 +243,7 @@ def check(gauges, scene) -> tuple:
                 raise ValueError(f"gauge {g.name}: give a top above the gauge's y")
             g = dataclasses.replace(g, top=float(top))
         if isinstance(g, Pressure | Height):
-            solids, offset = _solids_near(scene, g)
-            g = dataclasses.replace(g, solids=solids, offset=offset)
+            solids, index = _solids_near(scene, g)
+            g = dataclasses.replace(g, solids=solids, solid_index=index)
         out.append(g)
     return tuple(out)

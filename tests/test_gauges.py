@@ -143,3 +143,25 @@ def test_gauges_command_refuses_a_file_without_gauges(tmp_path, capsys):
     assert main(["gauges", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "has no gauges" in err[0]
+
+
+def test_a_gauge_by_an_obstacle_reads_the_offsets_of_the_config_it_is_evaluated_with():
+    """A pressure gauge on a box takes the box particles' densities (Physics.obstacle
+    'summation': c_s + m sum W) from the config it is evaluated with, so a gauge
+    declared before the offsets change (as ``packing.settle`` changes them) reads as
+    one declared after: 1 kg/m^3 more on every c_s raises it by the same amount."""
+    L = 0.146
+    scene = jaxsph.hydrostatic(nx=10, precision="float64", obstacles=[((0.8, 0.0), (0.4, 0.5))])
+    top = gauges.Pressure(name="top", position=(1.0 * L, 0.5 * L))
+    before = scene.with_gauges(top)
+    c = scene.config
+    shifted = dataclasses.replace(scene, config=c.replace(
+        solid_offset=tuple(v + 1.0 for v in c.solid_offset)))  # fmt: skip
+    after = shifted.with_gauges(top)
+
+    def read(sc, gs):
+        return float(gauges.evaluate(sc.config, sc.state, gauges=gs.gauges)[0])
+
+    p0, p1 = read(scene, before), read(shifted, before)
+    assert before.gauges[0].solid_index and p1 > p0 + 1.0
+    assert p1 == pytest.approx(read(shifted, after), rel=1e-12)
