@@ -352,7 +352,6 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
     per second of each and their ratio (ensemble / single; 1 means no gain from
     batching)."""
     import jax
-    import numpy as np
 
     from jaxsph.scenes.base import enable_precision
 
@@ -378,8 +377,7 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
             flags = jax.block_until_ready(single(first))[1]
         else:
             flags = run_ensemble(sc, states, n_blocks=n_blocks, observe=obs).flags
-        if int(np.bitwise_or.reduce(np.atleast_1d(np.asarray(flags)))):
-            raise RuntimeError(f"the {m}-member run overflowed its neighbour lists")
+        _no_overflow(flags, f"{m}-member")
         return time.perf_counter() - t
 
     compile_s, best = _alternate({m: functools.partial(once, m) for m in (1, members)},
@@ -392,6 +390,15 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
             "ensemble_member_particle_steps_per_s": rate[members],
             "ratio": rate[members] / rate[1], "repeats": repeats,
             "devices": len(jax.devices())}  # fmt: skip
+
+
+def _no_overflow(flags, what: str) -> None:
+    """RuntimeError where the overflow ``flags`` (any shape) of the ``what`` run are set:
+    a timed run that re-ran no chunk is the only one worth timing."""
+    import numpy as np
+
+    if int(np.bitwise_or.reduce(np.atleast_1d(np.asarray(flags)))):
+        raise RuntimeError(f"the {what} run overflowed its neighbour lists")
 
 
 def _alternate(runs: dict, repeats: int) -> tuple[dict, dict]:
@@ -412,7 +419,6 @@ def mixed_row(*, nx: int, t_end: float = ENSEMBLE_T_END, repeats: int = 3) -> di
     then timed alternately ``repeats`` times in this process, the fastest of each
     kept. Reports particle-steps per second of each and their ratio (mixed / float32)."""
     import jax
-    import numpy as np
 
     from jaxsph.integrate import rollout
     from jaxsph.observables import Observer
@@ -421,27 +427,26 @@ def mixed_row(*, nx: int, t_end: float = ENSEMBLE_T_END, repeats: int = 3) -> di
 
     enable_precision("mixed")
     obs = Observer()
-    runs, scenes = {}, {}
+    runs, steps = {}, {}
     for p in ("float32", "mixed"):
-        sc = scenes[p] = dam_break(nx=nx, model="les", precision=p)
+        sc = dam_break(nx=nx, model="les", precision=p)
         c = sc.config
         n_blocks = int(math.ceil(t_end / (c.dt * c.rebuild_every)))
+        steps[p] = n_blocks * c.rebuild_every
         fn = jax.jit(functools.partial(rollout, c, sc.params, n_blocks=n_blocks, observe=obs))
 
         def once(fn=fn, sc=sc, p=p):
             t = time.perf_counter()
             flags = jax.block_until_ready(fn(sc.state, sc.walls))[2]
-            if int(np.bitwise_or.reduce(np.atleast_1d(np.asarray(flags)))):
-                raise RuntimeError(f"the {p} run overflowed its neighbour lists")
+            _no_overflow(flags, p)
             return time.perf_counter() - t
 
         runs[p] = once
     first, best = _alternate(runs, repeats)
-    c = scenes["float32"].config
-    steps = int(math.ceil(t_end / (c.dt * c.rebuild_every))) * c.rebuild_every
-    rate = {p: c.n_fluid * steps / best[p] for p in best}
-    return {"kind": "mixed", "dim": 2, "nx": nx, "model": "les", "t_end": steps * c.dt,
-            "steps": steps, "n_fluid": c.n_fluid, "float32_s": best["float32"],
+    rate = {p: c.n_fluid * steps[p] / best[p] for p in best}
+    return {"kind": "mixed", "dim": 2, "nx": nx, "model": "les",
+            "t_end": steps["float32"] * c.dt, "steps": steps["float32"], "n_fluid": c.n_fluid,
+            "float32_s": best["float32"],
             "mixed_s": best["mixed"], "first_call_s": first,
             "float32_particle_steps_per_s": rate["float32"],
             "mixed_particle_steps_per_s": rate["mixed"],
