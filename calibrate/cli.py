@@ -357,14 +357,14 @@ def read_case(a):
     return case
 
 
-def _case_scene(a, d):
-    """The scene of the case file ``a.case`` for the dataset ``d``: UsageError where its
-    length scale is not the dataset's column width and the front or height is compared."""
+def _case_scene(a, case, d, observables):
+    """The scene of the case file ``a.case`` (its Case ``case``) for the dataset ``d``:
+    UsageError where its length scale is not the dataset's column width and the front
+    or height is among ``observables``."""
     from jaxsph import casefile
 
-    case = read_case(a)
-    obs = set(_observables(a, d)) if hasattr(a, "observables") else {"front"}
-    if obs & {"front", "height"} and not math.isclose(case.length_scale, d.L, rel_tol=1e-9):
+    in_units_of_l = {"front", "height"} & set(observables)
+    if in_units_of_l and not math.isclose(case.length_scale, d.L, rel_tol=1e-9):
         raise UsageError(f"--case {a.case}: its length_scale {case.length_scale:g} m is not the "
                          f"column width L = {d.L:g} m of --data {d.name}, whose front and "
                          "height are in units of L")  # fmt: skip
@@ -404,10 +404,9 @@ def problem_from_args(a, t_end: float | None = None):
     d = load_data(a, t_end=t_end)
     case = read_case(a)
     d = _gauge_data(a, d, [g.name for g in case.gauges] if case else [])
-    if hasattr(a, "observables"):
-        _observables(a, d)
+    observables = _observables(a, d) if hasattr(a, "observables") else ("front",)
     if case is not None:
-        scene = _case_scene(a, d)
+        scene = _case_scene(a, case, d, observables)
     else:
         overrides = model_args(a)
         if a.nx < 2:
