@@ -89,11 +89,10 @@ def ensemble_histories(problem: Problem, params, *, states=None):
     if states is None:
         states = replicate(sc, members=problem.members, jitter=problem.jitter,
                            seed=problem.seed)  # fmt: skip
+    observe = observer(problem)
     obs, flags = ensemble_rollout(c, params, states, sc.walls, n_blocks=problem.n_blocks,
-                                  observe=observer(problem))  # fmt: skip
-    names = ("front",) + (("height",) if "height" in problem.observables else ())
-    names += tuple(g.name for g in gauges_observed(problem))
-    by_name = dict(zip(names, obs, strict=True))
+                                  observe=observe)  # fmt: skip
+    by_name = dict(zip(observe.names, obs, strict=True))
     hist = tuple(by_name[k] for k in problem.observables)
     t = c.dt * c.rebuild_every * jnp.arange(problem.n_blocks + 1, dtype=hist[0].dtype)
     return t, hist, flags

@@ -102,6 +102,12 @@ class Observer:
             raise ValueError("the quantile front needs count >= 1 particles ahead")
         self.key = (front, float(tau_dx), int(count), bool(height), tuple(gauges))
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        """What each entry of the observed tuple is: front, height, the gauges' names."""
+        _, _, _, height, gauges = self.key
+        return ("front",) + (("height",) if height else ()) + tuple(g.name for g in gauges)
+
     def __call__(self, config: Config, state: State):
         front, tau_dx, count, height, gauges = self.key
         if front == "max" or (front == "soft" and tau_dx <= 0):
