@@ -555,8 +555,12 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
 
 def _settled(meta: dict) -> str:
     s = meta.get("settled")
-    return "" if s is None else (f", settled (seed {s['seed']}, {s['iterations']} iterations, "
-                                 f"largest |dv/dt| {s['residual']:.1e} m/s^2)")  # fmt: skip
+    if s is None:
+        return ""
+    left = s.get("escapes", -1)
+    saddles = f", {left} saddle{'s' * (left != 1)} left" if left > 0 else ""
+    return (f", settled (seed {s['seed']}, {s['iterations']} iterations, largest |dv/dt| "
+            f"{s['residual']:.1e} m/s^2{saddles})")  # fmt: skip
 
 
 #: Options of ``jaxsph run`` that are not part of what it computes: not stored in the

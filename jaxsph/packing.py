@@ -15,18 +15,20 @@ vanish or do not move particles, so the relaxation compiles none of them, and on
 settled packing serves every model. The densities follow the particles by the
 continuity equation (eq. 18) integrated along the relaxation path. With them the
 pressure force is the gradient of the potential plus elastic (Tait) energy, so the
-relaxation descends that energy and stops in a minimum, where the linearised
-equations have no static unstable mode. The result is an equilibrium of the discrete
-equations to ``tol``: the particles start at rest with the densities they settled to,
-and nothing seeds a departure. In float64 every model then stays at rest for 10 s
-(2D, nx = 10 and 20); in float32 the models with XSPH still leave rest. Precision
-'mixed' (float32 arithmetic over a float64 state, settled in float64) holds them at
-nx = 10, and neither `xsph` nor `les` at nx = 20 (docs/stability.md).
+relaxation descends that energy and stops where its gradient vanishes. That is a
+minimum, where the linearised equations have no static unstable mode, or a saddle;
+the saddle probe (SADDLE_KICK) kicks the result and relaxes again until the particles
+fall back. The result is an equilibrium of the discrete equations to ``tol``: the
+particles start at rest with the densities they settled to, and nothing seeds a
+departure. In float64 every model then stays at rest for 10 s (2D, nx = 10 and 20);
+in float32 the models with XSPH still leave rest. Precision 'mixed' (float32
+arithmetic over a float64 state, settled in float64) holds them at nx = 10, and at
+nx = 20 with the Verlet step (docs/stability.md).
 
 The relaxation runs in float64 from the scene's start and constants, and the packing
 is cast to the scene's precision. Packings are cached within a process by everything
-that decides them (the force config and wall constant, the start, the jitter, seed
-and tol), so the models of one tank share one relaxation.
+that decides them (the force config and wall constant, the start, the jitter, seed,
+tol and the probe), so the models of one tank share one relaxation.
 """
 
 from __future__ import annotations
@@ -78,6 +80,24 @@ MAX_START_RESIDUAL = 0.2
 POLISH_ITER = 50_000
 POLISH_STALL = 20
 
+#: [decision] The saddle probe. FIRE stops where the residual is below tol, and that can
+#: be a saddle as well as a minimum: 2D nx = 20 settled at dt 5e-5 s kept a static mode
+#: growing at 2.30/s (docs/stability.md). After the descent the packing is kicked by a
+#: seeded uniform displacement of up to +-SADDLE_KICK dx in each component (the
+#: densities moved with it by the continuity equation) and relaxed again. From a minimum
+#: the particles fall back: their largest displacement from the packing stays below
+#: the kick's (0.1-0.3 of it at 2D nx = 6 and 10). From a saddle they slide away: 0.55 dx
+#: from the nx = 6 lattice, 40 times the kick. Beyond SADDLE_RATIO times the kick the
+#: relaxed state replaces the packing and is probed again, at most MAX_ESCAPES times;
+#: otherwise the packing is kept as it was, so a probe that finds a minimum changes
+#: nothing. The kick must be large enough that the unstable direction's force exceeds
+#: tol: 0.01 dx gives a residual of about 1e-5 m/s^2 on a mode growing at 2/s.
+SADDLE_KICK = 0.01
+SADDLE_RATIO = 2.0
+MAX_ESCAPES = 5
+#: Offset of the probes' seeds from the jitter's seed.
+SADDLE_SEED = 1000
+
 _CACHE: dict = {}
 
 
@@ -87,14 +107,17 @@ class SettleError(RuntimeError):
 
 
 class Settled(NamedTuple):
-    """What ``settle`` did: iterations, the largest |dv/dt| left at rest (m/s^2), the
-    jitter (in dx) and seed, and how far the particles' mean height fell (in dx)."""
+    """What ``settle`` did: iterations (the saddle probes' included), the largest |dv/dt|
+    left at rest (m/s^2), the jitter (in dx) and seed, how far the particles' mean
+    height fell (in dx), and how many saddles the probes found and left (-1: not
+    probed)."""
 
     iterations: int
     residual: float
     jitter: float
     seed: int
     mean_drop_dx: float
+    escapes: int = -1
 
 
 def force_config(config: Config) -> Config:
@@ -167,16 +190,19 @@ def _fresh(x, rho, dt):
 
 
 def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
-           max_iter: int = MAX_ITER, log=None):  # fmt: skip
+           max_iter: int = MAX_ITER, probe: bool = True, log=None):  # fmt: skip
     """The scene with its fluid settled into a stable equilibrium, at rest.
 
     jitter: the uniform random displacement (up to +-jitter dx in each component) of
-    the initial positions before the descent, seeded by ``seed``; 0 keeps the lattice,
-    which then settles into its unstable symmetric equilibrium. tol: stop when the
-    largest |dv/dt| is below it (m/s^2). log: a callable for progress lines.
+    the initial positions before the descent, seeded by ``seed``; 0 keeps the lattice.
+    tol: stop when the largest |dv/dt| is below it (m/s^2). probe: kick the result and
+    relax again, leaving any saddle the descent stopped on (SADDLE_KICK); without it
+    the lattice with jitter 0 settles into its unstable symmetric equilibrium. log: a
+    callable for progress lines. max_iter bounds each descent.
     Returns (scene, Settled); the scene's meta records the settling under "settled".
-    SettleError if the relaxation does not reach ``tol`` within ``max_iter``
-    iterations or its neighbour table overflows.
+    SettleError if a relaxation does not reach ``tol`` within ``max_iter``
+    iterations, its neighbour table overflows, or the probes still find a saddle after
+    MAX_ESCAPES escapes.
     """
     s = scene.state
     if float(np.max(np.abs(np.asarray(s.velocity)))) != 0.0:
@@ -191,11 +217,12 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     # Only the wall force's constant acts at rest; it is taken in the scene's precision,
     # so that the packing is an equilibrium of the scene's own equations.
     prm = tuple(float(v) if k == "wall_k" else 0.0 for k, v in scene.params.as_dict().items())
-    key = (cfg, prm, *(a.tobytes() for a in start), float(jitter), int(seed), float(tol))
+    key = (cfg, prm, *(a.tobytes() for a in start), float(jitter), int(seed), float(tol),
+           bool(probe))  # fmt: skip
     if key not in _CACHE:
         _CACHE[key] = _relax(cfg, prm, *start, jitter=jitter, seed=seed, tol=tol,
-                             max_iter=max_iter, log=log)  # fmt: skip
-    x, rho, it, residual = _CACHE[key]
+                             max_iter=max_iter, probe=probe, log=log)  # fmt: skip
+    x, rho, it, residual, escapes = _CACHE[key]
     if dtype != np.float64:
         pkey = (key, np.dtype(dtype).str)
         if pkey not in _CACHE:
@@ -207,7 +234,7 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
         it += extra
     drop = float(np.mean(np.asarray(s.position, float)[:, 1]) - np.mean(x[:, 1])) / cfg.dx
     info = Settled(iterations=it, residual=residual, jitter=float(jitter), seed=int(seed),
-                   mean_drop_dx=drop)  # fmt: skip
+                   mean_drop_dx=drop, escapes=escapes)  # fmt: skip
     # The velocity keeps the scene's dtype (float32 under a mixed scene's float64 state).
     state = State(jnp.asarray(x, dtype), jnp.zeros(x.shape, s.velocity.dtype),
                   jnp.asarray(rho, dtype))  # fmt: skip
@@ -219,9 +246,10 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     return dataclasses.replace(scene, config=config, state=state, meta=meta), info
 
 
-def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, log):
-    """FIRE from the start (x, rho, walls; prm the Params values) in float64:
-    (x, rho, iterations, residual) as numpy arrays and numbers."""
+def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, probe, log):
+    """FIRE from the start (x, rho, walls; prm the Params values) in float64, then the
+    saddle probes if ``probe``: (x, rho, iterations, residual, escapes) as numpy arrays
+    and numbers (escapes -1 without the probes)."""
     with jax.enable_x64(True):
         f64 = jnp.float64
         params = Params(*(jnp.asarray(v, f64) for v in prm))
@@ -236,10 +264,46 @@ def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, log)
         x = x + jitter * cfg.dx * jax.random.uniform(key, x.shape, f64, -1.0, 1.0)
         x, rho, it, residual = _fire(cfg, params, walls, x, rho, tol=tol, max_iter=max_iter,
                                      log=log)  # fmt: skip
-        if residual >= tol:
-            raise SettleError(f"settle: the largest |dv/dt| is still {residual:.2e} m/s^2 "
-                               f"after {it} iterations (tol {tol:g})")  # fmt: skip
-        return x, rho, it, residual
+        _check_settled(residual, it, tol)
+        if not probe:
+            return x, rho, it, residual, -1
+        for escapes in range(MAX_ESCAPES + 1):
+            kicked = _kick(cfg, params, walls, x, rho, seed=SADDLE_SEED + seed + escapes)
+            x2, rho2, extra, res2 = _fire(cfg, params, walls, *kicked, tol=tol,
+                                          max_iter=max_iter)  # fmt: skip
+            it += extra
+            _check_settled(res2, it, tol)
+            kick = np.max(np.linalg.norm(np.asarray(kicked[0]) - np.asarray(x), axis=1))
+            moved = np.max(np.linalg.norm(x2 - np.asarray(x), axis=1))
+            if log is not None:
+                log(f"settle: saddle probe {escapes + 1}: the particles moved {moved / cfg.dx:.2g}"
+                    f" dx after a kick of {kick / cfg.dx:.2g} dx")  # fmt: skip
+            if moved <= SADDLE_RATIO * kick:  # a minimum: the particles fell back
+                return x, rho, it, residual, escapes
+            x, rho, residual = x2, rho2, res2
+        raise SettleError(f"settle: still on a saddle after {MAX_ESCAPES} escapes "
+                          f"({it} iterations)")  # fmt: skip
+
+
+def _check_settled(residual: float, it: int, tol: float):
+    if residual >= tol:
+        raise SettleError(f"settle: the largest |dv/dt| is still {residual:.2e} m/s^2 "
+                           f"after {it} iterations (tol {tol:g})")  # fmt: skip
+
+
+def _kick(cfg: Config, params, walls, x, rho, *, seed: int):
+    """(x, rho) displaced by the saddle probe's kick, uniform up to +-SADDLE_KICK dx in
+    each component, the densities moved with it by the continuity equation (linear in
+    the displacement, which enters as the velocity of one unit of time)."""
+    x, rho = jnp.asarray(x), jnp.asarray(rho)
+    d = SADDLE_KICK * cfg.dx * jax.random.uniform(jax.random.PRNGKey(seed), x.shape, x.dtype,
+                                                  -1.0, 1.0)  # fmt: skip
+    s = State(x, d, rho)
+    drho = rates(cfg, params, s, walls, neighbor_table(cfg, s, walls)).density
+    kicked = State(x + d, jnp.zeros_like(x), rho + drho)
+    if cfg.planes or cfg.obstacles:
+        kicked = boundary.reflect_into_fluid_side(cfg, kicked)
+    return kicked.position, kicked.density
 
 
 def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=None):

@@ -34,6 +34,30 @@ def test_settled_tank_is_an_equilibrium_without_a_static_unstable_mode(model, bo
 
 
 @pytest.mark.slow
+def test_settle_leaves_a_saddle_that_the_descent_stops_on():
+    """Without jitter the descent from the nx = 6 lattice stops at once (250 iterations) on
+    its symmetric equilibrium, a saddle with a static mode growing at 6.5/s. The saddle
+    probe kicks it by up to 0.01 dx a component: the particles slide 0.55 dx away, and
+    the next kick finds a minimum, which the dense eigenvalue problem confirms: no static
+    unstable mode. From the usual jittered start the probe finds a minimum at once and
+    keeps the packing as it was."""
+    sc = hydrostatic(nx=6, model="les", precision="float64")
+    saddle, info = settle(sc, jitter=0.0, probe=False)
+    assert info.escapes == -1
+    modes = linear_modes(saddle)
+    assert modes.residual < 1e-6 and modes.growth > 6.0 and modes.eigenvalues[0].imag == 0.0
+    left, info = settle(sc, jitter=0.0)
+    assert info.escapes == 1 and info.residual < 1e-6
+    modes = linear_modes(left)
+    static = modes.eigenvalues[np.abs(modes.eigenvalues.imag) < 1e-6]
+    assert static.real.max() < 1e-3 and modes.growth < 0.2
+    probed, info = settle(sc)
+    unprobed, _ = settle(sc, probe=False)
+    assert info.escapes == 0
+    np.testing.assert_array_equal(probed.state.position, unprobed.state.position)
+
+
+@pytest.mark.slow
 def test_settled_tank_stays_at_rest_for_10_s():
     """The paper's `les` model from the settled start, 10 s (100,000 steps) at nx = 6:
     on the lattice a static mode grows at 6.5/s there (e-folding in 0.15 s); settled,
