@@ -182,6 +182,8 @@ def _rest_residual(config: Config, params, walls, x, rho, table=None):
 
 
 _residual = jax.jit(_rest_residual, static_argnums=0)
+# One compilation per config and precision serves the descent and its saddle probes.
+_chunk = jax.jit(_fire_chunk, static_argnums=0, static_argnames="dt_max")
 
 
 def _fresh(x, rho, dt):
@@ -312,12 +314,11 @@ def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=
     that many chunks. Returns the best (x, rho) seen as numpy arrays, the iterations
     and that state's residual."""
     carry = _fresh(x, rho, jnp.asarray(cfg.dt, x.dtype))
-    chunk = jax.jit(lambda c: _fire_chunk(cfg, params, walls, c,
-                                          dt_max=DT_MAX_OVER_DT * cfg.dt))  # fmt: skip
     half_skin = 0.5 * (cfg.r_list - 2.0 * cfg.h)
     it, best, since = 0, (np.inf, x, rho), 0
     while it < max_iter:
-        new, res, moved, flags = chunk(carry)
+        new, res, moved, flags = _chunk(cfg, params, walls, carry,
+                                        dt_max=DT_MAX_OVER_DT * cfg.dt)  # fmt: skip
         if int(flags):
             raise SettleError(f"settle: the neighbour table overflowed (flags {int(flags)})")
         if float(moved) > half_skin:  # a table went stale: redo the chunk, slower
