@@ -871,8 +871,8 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
               f"minimum {e.cs_laplace:.4f}")  # fmt: skip
         if e.birge > 1:
             print(f"note: the model misses the data by more than its errors allow (chi^2 / "
-                  f"dof = {e.birge:.1f} at the minimum): every sigma is widened by "
-                  f"sqrt({e.birge:.1f}) = {math.sqrt(e.birge):.1f}")  # fmt: skip
+                  f"dof = {e.birge:.3g} at the minimum): every sigma is widened by "
+                  f"sqrt({e.birge:.3g}) = {math.sqrt(e.birge):.3g}")  # fmt: skip
         if math.isfinite(e.cs_laplace) and not 0.67 < e.cs_laplace / e.cs_std < 1.5:
             print("note: the profile is not quadratic near its minimum, so the Laplace "
                   "sigma differs from the profile's spread; the spread is the one to "
