@@ -81,19 +81,21 @@ POLISH_ITER = 50_000
 POLISH_STALL = 20
 
 #: [decision] The saddle probe. FIRE stops where the residual is below tol, and that can
-#: be a saddle as well as a minimum: 2D nx = 20 settled at dt 5e-5 s kept a static mode
-#: growing at 2.30/s (docs/stability.md). After the descent the packing is kicked by a
-#: seeded uniform displacement of up to +-SADDLE_KICK dx in each component (the
-#: densities moved with it by the continuity equation) and relaxed again. From a minimum
-#: the particles fall back: their largest displacement from the packing stays below
-#: the kick's (0.1-0.3 of it at 2D nx = 6 and 10). From a saddle they slide away: 0.55 dx
-#: from the nx = 6 lattice, 40 times the kick. Beyond SADDLE_RATIO times the kick the
-#: relaxed state replaces the packing and is probed again, at most MAX_ESCAPES times;
-#: otherwise the packing is kept as it was, so a probe that finds a minimum changes
-#: nothing. The kick must be large enough that the unstable direction's force exceeds
-#: tol: 0.01 dx gives a residual of about 1e-5 m/s^2 on a mode growing at 2/s.
+#: be a saddle as well as a minimum: without jitter the descent from the 2D nx = 6
+#: lattice stops at once on its symmetric equilibrium, where a static mode grows at
+#: 6.5/s. After the descent the packing is kicked by a seeded uniform displacement of
+#: up to +-SADDLE_KICK dx in each component (the densities moved with it by the
+#: continuity equation) and relaxed again. From a saddle the particles slide away:
+#: 0.55 dx from that equilibrium, 40 times the kick's largest displacement. From a
+#: minimum they fall back: 0.1-0.4 of the kick at 2D nx = 6 and 10, 1.5 once at nx = 20.
+#: Beyond SADDLE_RATIO times the kick the relaxed state replaces the packing and is
+#: probed again, at most MAX_ESCAPES times; otherwise the packing is kept as it was, so
+#: a probe that finds a minimum changes nothing. The kick must be large enough that the
+#: unstable direction's force exceeds tol. The probe sees only the energy that FIRE
+#: descends: a static mode of the XSPH models' dynamics at a minimum of that energy
+#: (docs/stability.md) is not a saddle, and no probe can find it.
 SADDLE_KICK = 0.01
-SADDLE_RATIO = 2.0
+SADDLE_RATIO = 4.0
 MAX_ESCAPES = 5
 #: Offset of the probes' seeds from the jitter's seed.
 SADDLE_SEED = 1000
