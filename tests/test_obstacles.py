@@ -124,18 +124,24 @@ def test_a_particle_inside_the_box_counts_as_outside():
 
 @pytest.mark.slow
 def test_settled_water_around_a_box_stays_at_rest_for_10_s_in_xsph():
-    """The matrix's bars (docs/stability.md, `--box`) on the settled tank with the box,
-    float64, for 10 s of the paper's `xsph` equations, with the obstacle's density by
-    summation (the default). With the extrapolated pressure the same tank reached 9.3
-    sqrt(g H0) (docs/stability_box.json); by summation it stayed at 2e-7."""
-    from jaxsph.stability import BOX, P_BAR, V_BAR, run_case
+    """The settled tank with the box, float64, for 10 s of the paper's `xsph` equations,
+    with the obstacle's density by summation (the default): max |v| stays below the
+    matrix's bar (docs/stability.md, `--box`) and the bed pressure does not move. With
+    the extrapolated pressure the same tank reached 9.3 sqrt(g H0)
+    (docs/stability_box.json); by summation it stays below 4e-7, and its bed pressure
+    holds to 2e-8 of rho0 g H0. The bed pressure's offset from rho0 g H0 is the
+    packing's, a statistic of its disorder (0.5-4.7 % across the matrix's seeds; 1.6 %
+    for the packing this test gets on the project's CPU), so the test bounds its drift,
+    not its offset."""
+    from jaxsph.stability import BOX, V_BAR, run_case
 
     row = run_case(dict(kind="still", dim=2, nx=10, model="xsph", precision="float64",
                         t_end=10.0, scene={"obstacles": BOX, "settle": True}),
                    frame_every=0.5)  # fmt: skip
     assert row["error"] is None
     assert row["max_v"] < 0.01 * V_BAR, row["vmax_over_sqrt_gH0"]
-    assert row["max_bed_pressure_error"] < P_BAR
+    p_bed = np.asarray(row["bed_pressure_over_rho_g_H0"])
+    assert np.ptp(p_bed) < 1e-4 and np.all(np.abs(p_bed - 1.0) < 0.05)
     assert row["outside_max"] == 0
 
 
