@@ -848,6 +848,7 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
 
     from calibrate.uncertainty import (
         CS_STEP,
+        HORIZON_WINDOW,
         Uncertainty,
         history_evaluator,
         horizon,
@@ -892,7 +893,8 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
     if pb.members > 1:
         t, _, dx = member_derivatives(pb, cs)
         h = horizon(t, dx)
-        said = (f"{h:.3f} s (the members' dZ/dC_S scatter more than their mean after it)"
+        said = (f"{h:.3f} s (after it the members' dZ/dC_S scatter more than their mean "
+                f"at most times of every {1e3 * HORIZON_WINDOW:g} ms)"
                 if h is not None else "none within the window")  # fmt: skip
         print(f"derivative horizon: {said}")
     band = None

@@ -227,21 +227,35 @@ def member_derivatives(problem: Problem, cs: float, *, log=None):
     return np.asarray(t), np.asarray(x), np.asarray(dx)
 
 
-def horizon(t, derivatives) -> float | None:
+#: Width (s) of the window in which horizon takes the majority: about one doubling
+#: time of the members' scatter (15-20 ms at 2D nx = 10-20), so one brief return of
+#: the sd below the mean's size does not move the horizon, and a lasting one does.
+HORIZON_WINDOW = 0.02
+
+
+def horizon(t, derivatives, *, window: float = HORIZON_WINDOW) -> float | None:
     """The predictability horizon (s): the earliest time after which the members'
-    derivatives (M, B+1) scatter more than their mean, sd > |mean| at every later time.
-    None with fewer than two members or where that never holds at the end."""
+    derivatives (M, B+1) scatter more than their mean, sd > |mean| at most times of
+    the ``window`` (s) centred on every later time (clipped at the ends; window = 0:
+    at every later time). None with fewer than two members or where that does not
+    hold at the end."""
     d = np.asarray(derivatives)
     if d.shape[0] < 2:
         return None
+    t = np.asarray(t)
     mean, sd = d.mean(0), d.std(0, ddof=1)
     bad = sd > np.abs(mean)
+    if window > 0:
+        counts = np.concatenate([[0], np.cumsum(bad)])
+        lo = np.searchsorted(t, t - 0.5 * window, "left")
+        hi = np.searchsorted(t, t + 0.5 * window, "right")
+        bad = 2 * (counts[hi] - counts[lo]) > hi - lo
     if not bad[-1]:
         return None
     k = len(bad) - 1
     while k > 0 and bad[k - 1]:
         k -= 1
-    return float(np.asarray(t)[k])
+    return float(t[k])
 
 
 #: Scan points within this NLL of the lowest enter scan_estimate's smoothing fit

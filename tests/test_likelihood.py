@@ -118,9 +118,29 @@ def test_horizon_is_where_the_members_scatter_outgrows_their_mean():
     t = np.arange(6) * 0.01
     d = np.array([[0.0, -1.0, -1.1, 0.5, -3.0, 4.0], [0.0, -1.0, -0.9, -2.5, 3.0, -5.0]])
     # sd > |mean| from t = 0.03 on (t = 0 has sd = |mean| = 0: not more).
-    assert horizon(t, d) == pytest.approx(0.03)
-    assert horizon(t, d[:, :3]) is None  # never past it within the window
+    assert horizon(t, d, window=0) == pytest.approx(0.03)
+    assert horizon(t, d[:, :3], window=0) is None  # never past it within the window
     assert horizon(t, d[:1]) is None  # one member: no scatter to measure
+
+
+def _members(mean, sd):
+    """Two members whose mean and sample sd are the given series."""
+    a = np.asarray(sd) / np.sqrt(2.0)
+    return np.stack([mean + a, mean - a])
+
+
+def test_horizon_ignores_a_brief_return_below_the_mean_and_keeps_a_lasting_one():
+    # The scatter doubles every 15 ms and passes the mean (1) at t = 0.1 s; then it
+    # dips below it for 9 ms (as the nx = 20 members did at 0.217-0.226 s), or for 40 ms.
+    t = np.round(np.arange(0.0, 0.3, 0.0006), 10)
+    sd = 2.0 ** ((t - 0.1) / 0.015)
+    mean = np.ones_like(t)
+    brief = np.where((t > 0.2165) & (t < 0.2255), 0.9, sd)
+    assert horizon(t, _members(mean, sd)) == pytest.approx(0.1, abs=0.0006)
+    assert horizon(t, _members(mean, brief)) == pytest.approx(0.1, abs=0.0006)
+    assert horizon(t, _members(mean, brief), window=0) == pytest.approx(0.2256, abs=0.0006)
+    lasting = np.where((t > 0.2) & (t < 0.24), 0.9, sd)
+    assert horizon(t, _members(mean, lasting)) == pytest.approx(0.24, abs=0.0012)
 
 
 def _small_problem(**kw):
