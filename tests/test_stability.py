@@ -75,6 +75,22 @@ def test_mixed_precision_holds_the_still_tank_that_float32_lets_go():
     assert wide["max_v"] < 5e-6, wide["vmax_over_sqrt_gH0"]
 
 
+@pytest.mark.slow
+def test_verlet_with_xsph_continuity_holds_a_float32_tank_that_verlet_alone_lets_go():
+    """float32 `les` from seed 2's settled start (nx = 10), to 10 s: the paper's step
+    took it to 4.2e-2 sqrt(g H0) and 'verlet' alone to 4.6e-2; 'verlet' with the
+    continuity equation taking XSPH's velocity kept it at 1.5e-3 (docs/stability.md).
+    This packing's bed pressure is 5.5 % off under every scheme, so the test holds the
+    velocity and the tank, not the pressure."""
+    both = {"integrator": "verlet", "continuity": "xsph"}
+    scene = {"settle": True, "settle_seed": 2, "physics_overrides": both}
+    row = run_case(dict(kind="still", dim=2, nx=10, model="les", precision="float32",
+                        t_end=10.0, scene=scene))  # fmt: skip
+    assert row["error"] is None
+    assert row["max_v"] < V_BAR, row["vmax_over_sqrt_gH0"]
+    assert row["outside_max"] == 0
+
+
 def _unsettled(*args, **kwargs):
     from jaxsph.packing import SettleError
 
