@@ -297,7 +297,9 @@ def extend_scalar(config: Config, fluid_values, ghosts, *, wall_value: float = 0
 
 
 def reflect_into_fluid_side(config: Config, state: State) -> State:
-    """Specular reflection of any particle that stepped through a mirror plane.
+    """Specular reflection of any particle that stepped through a mirror plane or into
+    an obstacle box; a scene with neither gets its state back unchanged (nothing is
+    traced).
 
     Ghosts repel an approaching particle only through pressure, which is weak in a thin
     splash; a face is impermeable, so a crossing (rare; the wall particles and the ghost

@@ -147,8 +147,7 @@ def pc_step(config: Config, params: Params, state: State, walls, table: Table, *
         r_dv = rate(State(mid.position, dv.astype(mid.velocity.dtype), mid.density), cfg=linear)
         r1 = r1._replace(position=r1.position + r_dv.position, density=r1.density + r_dv.density)
         new = _axpy(config.dt, state, r1)
-    if config.planes or config.obstacles:
-        new = boundary.reflect_into_fluid_side(config, new)
+    new = boundary.reflect_into_fluid_side(config, new)
     return (new, mx) if maxima else new
 
 

@@ -163,21 +163,13 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max):
         # Continuity with the velocity the particles move at keeps rho consistent with
         # the positions, so the force stays the gradient of one energy.
         _, drho = acc_and_drho(x, v, rho)
-        s = _onto_fluid_side(config, State(x + dt * v, v, rho + dt * drho))
+        s = boundary.reflect_into_fluid_side(config, State(x + dt * v, v, rho + dt * drho))
         return (s.position, s.velocity, s.density, dt, alpha, n_pos), None
 
     carry, _ = jax.lax.scan(body, carry, None, length=CHUNK)
     x, _, rho = carry[:3]
     moved = jnp.max(jnp.linalg.norm(x - x0, axis=1))
     return carry, _rest_residual(config, params, walls, x, rho, table), moved, table.flags
-
-
-def _onto_fluid_side(config: Config, s: State) -> State:
-    """s with any particle that a move took through a mirror plane or into an obstacle
-    reflected back to the fluid's side (s itself where the scene has neither)."""
-    if config.planes or config.obstacles:
-        return boundary.reflect_into_fluid_side(config, s)
-    return s
 
 
 def _rest_residual(config: Config, params, walls, x, rho, table=None):
@@ -312,7 +304,7 @@ def _kick(cfg: Config, params, walls, x, rho, *, seed: int):
                                                   -1.0, 1.0)  # fmt: skip
     s = State(x, d, rho)
     drho = rates(cfg, params, s, walls, neighbor_table(cfg, s, walls)).density
-    kicked = _onto_fluid_side(cfg, State(x + d, jnp.zeros_like(x), rho + drho))
+    kicked = boundary.reflect_into_fluid_side(cfg, State(x + d, jnp.zeros_like(x), rho + drho))
     return kicked.position, kicked.density
 
 
