@@ -624,9 +624,9 @@ def cmd_fit(a) -> int:
     print("fitted: " + "  ".join(f"{k} {theta_fit[k]:.5f}" for k in ("cs", "eps", "t0")))
     print(f"front RMS dZ: before {rms0:.4f}  after {rms1:.4f}   ({res.seconds:.1f} s)")
     unc = band = None
-    horizon_s = None
+    horizon_s = spread = None
     if pb.likelihood and "cs" in names:
-        unc, band, scan, horizon_s = _uncertainty_report(
+        unc, band, scan, horizon_s, spread = _uncertainty_report(
             dataclasses.replace(pb, scene=sc0.with_params(eps=theta_fit["eps"])),
             theta_fit, fit_t0="t0" in names, plot=bool(a.plot), scan=scan, estimate=est,
         )  # fmt: skip
@@ -655,6 +655,8 @@ def cmd_fit(a) -> int:
             "method": a.method,
             "t0_std": num(unc.t0_std) if unc else None,
             "corr_cs_t0": num(unc.corr) if unc else None,
+            "cs_widening": num(spread.cs_factor) if spread else None,
+            "t0_widening": num(spread.t0_factor) if spread else None,
             "members": pb.members,
             "horizon_s": horizon_s,
             "likelihood": pb.likelihood,
@@ -843,7 +845,9 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
     the gradient fit's end (uncertainty.uncertainty, three ensemble runs). Then the
     horizon of the members' derivatives; with ``plot`` the ensemble band at the fit and
     a profile-likelihood scan over C_S (``scan`` where one was made: its interval is
-    printed). Returns (Uncertainty, band, scan, horizon)."""
+    printed). With an ensemble the sigmas are then widened by how far one more
+    realisation moves the fit (uncertainty.realisation_spread, three ensemble runs).
+    Returns (Uncertainty, band, scan, horizon, Spread or None)."""
     import numpy as np
 
     from calibrate.uncertainty import (
@@ -855,6 +859,7 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
         member_derivatives,
         profile_interval,
         profile_scan,
+        realisation_spread,
         uncertainty,
     )
 
@@ -889,6 +894,23 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
         if not math.isfinite(u.cs_std):
             print("note: the NLL's curvature at the fit is not positive definite: no "
                   "minimum there, so no sigma")  # fmt: skip
+    spread = None
+    if pb.members > 1 and math.isfinite(u.cs_std):
+        spread = realisation_spread(pb, cs, u.t0, fit_t0=fit_t0, evaluate=ev)
+        # Above a Birge ratio B the sigmas already carry a misfit of (B - 1) v per point
+        # (independent, as the Birge model has it) beside the members' scatter: of the
+        # B in the variance only the members' 1 is widened, to f^2.
+        b = estimate.birge if estimate is not None else 1.0
+        f_cs, f_t0 = (math.sqrt((max(1.0, f) ** 2 + b - 1.0) / b)
+                      for f in (spread.cs_factor, spread.t0_factor if fit_t0 else 1.0))  # fmt: skip
+        u = u._replace(cs_std=u.cs_std * f_cs, t0_std=u.t0_std * f_t0)
+        said = f"C_S +- {u.cs_std:.4f}" + (f", t0 +- {1e3 * u.t0_std:.2f} ms" if fit_t0 else "")
+        print(f"correlation in time: one more realisation moves C_S {spread.cs_factor:.2f}x "
+              + (f"and t0 {spread.t0_factor:.2f}x " if fit_t0 else "")
+              + f"as far as the NLL's independent points say (linearised over {pb.members} "
+              f"members); sigma widened by that, never narrowed"
+              + (f" (with the misfit: {f_cs:.2f}x, {f_t0:.2f}x)" if b > 1 else "")
+              + f": {said}")  # fmt: skip
     h = None
     if pb.members > 1:
         t, _, dx = member_derivatives(pb, cs)
@@ -907,7 +929,7 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
     if scan is not None and estimate is None:
         lo, hi = profile_interval(scan)
         print(f"profile likelihood: 1-sigma interval [{lo:.4f}, {hi:.4f}]")
-    return u, band, scan, h
+    return u, band, scan, h, spread
 
 
 def step_limit_check(pb, params) -> dict[str, float]:

@@ -20,6 +20,10 @@ The 1 / var_si of M members is itself noisy, and on average too large by
 (M - 1) / (M - 3) (1.40 at M = 8, 1.15 at M = 16) where var_si dominates sd_si^2; that
 sharpens the NLL, so the uncertainties of a fit are more trustworthy at M >= 16.
 
+The sum treats the points as independent, which the members' deviations are not (a
+realisation that runs ahead stays ahead); uncertainty.realisation_spread measures by
+how much that understates the fit's uncertainty, and the fit widens its sigmas by it.
+
 t0 can be profiled: for every C_S the best t0 is found on the stored
 histories (loss.minimise_t0, no extra simulation); by the envelope theorem the
 derivative of the profiled NLL in C_S is the partial one at that t0, which forward
@@ -98,26 +102,32 @@ def ensemble_histories(problem: Problem, params, *, states=None):
     return t, hist, flags
 
 
-def _residuals(problem: Problem, t, hist, t0):
-    """[(mu - y, v)] per series: the members' mean less the data at t_i - t0, and the
-    variance v = var (1 + 1/M) + sd^2 (module docstring)."""
-    out = []
+def member_points(problem: Problem, t, hist, t0):
+    """(members' values (M, P), data y (P,), stated errors sd (P,)) at every point of
+    every observed series in turn, the histories read at t_i - t0 in the series' units.
+    Differentiable in hist and t0."""
+    vals, ys, sds = [], [], []
     for s, h in zip(series(problem), hist, strict=True):
         ts = jnp.asarray(s.t, h.dtype) - t0
-        y = jax.vmap(jnp.interp, (None, None, 0))(ts, t, h) / s.scale  # (M, P)
-        mu, var = mean_var(y, 0)
-        v = var * (1.0 + 1.0 / y.shape[0]) + jnp.asarray(s.sd, h.dtype) ** 2
-        out.append((mu - jnp.asarray(s.y, h.dtype), v))
-    return out
+        vals.append(jax.vmap(jnp.interp, (None, None, 0))(ts, t, h) / s.scale)
+        ys.append(jnp.asarray(s.y, h.dtype))
+        sds.append(jnp.broadcast_to(jnp.asarray(s.sd, h.dtype), ts.shape))
+    return jnp.concatenate(vals, 1), jnp.concatenate(ys), jnp.concatenate(sds)
+
+
+def _residuals(problem: Problem, t, hist, t0):
+    """(mu - y, v) at every point: the members' mean less the data at t_i - t0, and the
+    variance v = var (1 + 1/M) + sd^2 (module docstring)."""
+    y, data, sd = member_points(problem, t, hist, t0)
+    mu, var = mean_var(y, 0)
+    return mu - data, var * (1.0 + 1.0 / y.shape[0]) + sd**2
 
 
 def nll_from_histories(problem: Problem, t, hist, t0):
     """The NLL (module docstring) of the stored histories (t (B+1,), one (M, B+1) array
     in m per observable) with gate delay t0 (s). Differentiable in hist and t0."""
-    total = jnp.zeros((), hist[0].dtype)
-    for r, v in _residuals(problem, t, hist, t0):
-        total = total + 0.5 * jnp.sum(r**2 / v + jnp.log(2.0 * math.pi * v))
-    return total
+    r, v = _residuals(problem, t, hist, t0)
+    return 0.5 * jnp.sum(r**2 / v + jnp.log(2.0 * math.pi * v))
 
 
 def chi2_from_histories(problem: Problem, t, hist, t0):
@@ -125,8 +135,8 @@ def chi2_from_histories(problem: Problem, t, hist, t0):
     misfit term alone. Where the model is right it is about the number of points less
     the fitted parameters; far more says the model misses the data by more than the
     members' scatter and the stated errors (uncertainty.birge_ratio)."""
-    res = _residuals(problem, t, hist, t0)
-    return sum(float(jnp.sum(r**2 / v)) for r, v in res), sum(int(r.shape[0]) for r, _ in res)
+    r, v = _residuals(problem, t, hist, t0)
+    return float(jnp.sum(r**2 / v)), int(r.shape[0])
 
 
 def best_t0(problem: Problem, t, hist):

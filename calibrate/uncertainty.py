@@ -23,6 +23,14 @@ fitted range (a flat prior on C_S) the estimate and its uncertainty, with the La
 value (the fit's curvature at its minimum) beside it as the check and the Monte-Carlo error of the
 estimate from the scan's scatter about the fit.
 ``horizon`` is the predictability horizon of the members' forward-mode derivatives.
+
+The NLL treats its points as independent, but a realisation whose front runs ahead
+stays ahead: the members' deviations from their mean are correlated in time, and
+the data carry less information than the NLL's curvature says. ``linearised_spread``
+measures how far the fit would move were the data one more realisation, from the
+members themselves (each taken in turn as the data, linearised about the fit: the
+sandwich covariance of a misspecified likelihood); ``realisation_spread`` evaluates it
+at a fit, and the fit widens its sigmas by the ratio.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ from calibrate.likelihood import (
     best_t0,
     chi2_from_histories,
     ensemble_histories,
+    member_points,
     nll_from_histories,
 )
 from calibrate.loss import Adaptive, Problem
@@ -128,6 +137,77 @@ def uncertainty(
     cov = np.linalg.inv(h)
     sc, st = math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1])
     return Uncertainty(cs, t0, sc, st, float(cov[0, 1] / (sc * st)), h, f0)
+
+
+def linearised_spread(jac, members, sd):
+    """(cov, cov_independent): the covariance of the parameters fitted to one more
+    realisation of the flow, linearised about the fit (module docstring), and what the
+    NLL's curvature says it is.
+
+    jac (P, K): d mean / d theta at each data point; members (M, P): the members' values
+    there; sd (P,): the stated measurement errors. With weights w = 1 / v (v the NLL's
+    variance, likelihood module docstring) the fit moves by A^-1 J^T W r for a residual
+    r, A = J^T W J. The NLL treats the points as independent, so it takes cov(r) = 1/w
+    and says A^-1. A realisation that runs ahead stays ahead, so r is correlated across
+    points: its covariance is the members' (1 + 1/M) plus the measurement's, and the fit
+    moves by A^-1 B A^-1 with B = J^T W cov(r) W J (the sandwich of a misspecified
+    likelihood), taken from the M members one by one as if each were the data."""
+    jac, y, sd = np.asarray(jac, float), np.asarray(members, float), np.asarray(sd, float)
+    m = y.shape[0]
+    d = y - y.mean(0)
+    w = 1.0 / ((d**2).sum(0) / (m - 1) * (1.0 + 1.0 / m) + sd**2)
+    a_inv = np.linalg.inv(jac.T @ (w[:, None] * jac))
+    score = (d * w) @ jac  # (M, K): J^T W d of each member
+    b = (1.0 + 1.0 / m) * score.T @ score / (m - 1) + jac.T @ (((w * sd) ** 2)[:, None] * jac)
+    return a_inv @ b @ a_inv, a_inv
+
+
+class Spread(NamedTuple):
+    """How far one more realisation moves the fit (linearised_spread): the standard
+    deviations of C_S and t0 (s) and their correlation, and each deviation over the one
+    the NLL's independent points imply (1 where the points are independent). t0_std
+    and t0_factor are NaN where t0 is not fitted."""
+
+    cs_std: float
+    t0_std: float
+    corr: float
+    cs_factor: float
+    t0_factor: float
+
+
+def realisation_spread(
+    problem: Problem,
+    cs: float,
+    t0: float,
+    *,
+    step: float = CS_STEP,
+    fit_t0: bool = True,
+    evaluate=None,
+) -> Spread:
+    """linearised_spread at (cs, t0): d mean / dC_S by the central difference of step
+    ``step`` (common random numbers, as uncertainty), d mean / dt0 exact on the stored
+    histories; three ensemble runs."""
+    ev = history_evaluator(problem) if evaluate is None else evaluate
+
+    def points(c):
+        t, hist = ev(c)
+        t, hist = jnp.asarray(t), tuple(jnp.asarray(h) for h in hist)
+        return lambda s: member_points(problem, t, hist, s)
+
+    at = points(cs)
+    s0 = jnp.asarray(t0, problem.scene.dtype)
+    y, _, sd = at(s0)
+    cols = [(points(cs + step)(s0)[0].mean(0) - points(abs(cs - step))(s0)[0].mean(0))
+            / (2.0 * step)]  # fmt: skip
+    if fit_t0:
+        cols.append(jax.jacfwd(lambda s: at(s)[0].mean(0))(s0))
+    cov, ind = linearised_spread(np.stack([np.asarray(c) for c in cols], 1), y, sd)
+    sd_, ind_sd = np.sqrt(np.diag(cov)), np.sqrt(np.diag(ind))
+    nan = float("nan")
+    if not fit_t0:
+        return Spread(float(sd_[0]), nan, nan, float(sd_[0] / ind_sd[0]), nan)
+    return Spread(float(sd_[0]), float(sd_[1]), float(cov[0, 1] / (sd_[0] * sd_[1])),
+                  float(sd_[0] / ind_sd[0]), float(sd_[1] / ind_sd[1]))  # fmt: skip
 
 
 class ProfileScan(NamedTuple):

@@ -13,6 +13,7 @@ from calibrate.loss import Problem
 from calibrate.uncertainty import (
     _t0_derivatives,
     horizon,
+    linearised_spread,
     profile_interval,
     profile_scan,
     uncertainty,
@@ -123,6 +124,39 @@ def test_horizon_is_where_the_members_scatter_outgrows_their_mean():
     assert horizon(t, d[:1]) is None  # one member: no scatter to measure
 
 
+def test_linearised_spread_predicts_the_scatter_of_fits_to_correlated_realisations():
+    """A straight line fitted with the NLL's weights to realisations whose deviations
+    are correlated in time (AR(1), rho 0.9, as a front that runs ahead stays ahead):
+    over 1500 draws of 16 members and one 'experiment', the fitted intercept and slope
+    scatter three times more than the independent-points curvature says, and
+    linearised_spread, from each draw's 16 members alone, predicts that scatter."""
+    rng = np.random.default_rng(0)
+    p, m, draws = 40, 16, 1500
+    t = np.linspace(0.0, 1.0, p)
+    jac = np.stack([np.ones(p), t], 1)
+    lag = np.abs(np.arange(p)[:, None] - np.arange(p)[None])
+    chol = np.linalg.cholesky(0.01**2 * 0.9**lag)
+    sd = np.full(p, 0.003)
+    fits, predicted, independent = [], [], []
+    for k in range(draws):
+        members = (chol @ rng.standard_normal((p, m))).T
+        data = chol @ rng.standard_normal(p) + sd * rng.standard_normal(p)
+        d = members - members.mean(0)
+        w = 1.0 / (d.var(0, ddof=1) * (1.0 + 1.0 / m) + sd**2)
+        a = jac.T @ (w[:, None] * jac)
+        fits.append(np.linalg.solve(a, jac.T @ (w * (data - members.mean(0)))))
+        if k < 300:
+            cov, ind = linearised_spread(jac, members, sd)
+            predicted.append(np.diag(cov))
+            independent.append(np.diag(ind))
+    scatter = np.std(fits, 0)
+    assert np.sqrt(np.mean(predicted, 0)) == pytest.approx(scatter, rel=0.12)
+    assert np.all(np.sqrt(np.mean(independent, 0)) < scatter / 2.5)
+    # Independent deviations: the two agree, and both predict the scatter.
+    cov, ind = linearised_spread(jac, rng.standard_normal((4000, p)) * 0.01, sd)
+    assert np.sqrt(np.diag(cov)) == pytest.approx(np.sqrt(np.diag(ind)), rel=0.05)
+
+
 def _members(mean, sd):
     """Two members whose mean and sample sd are the given series."""
     a = np.asarray(sd) / np.sqrt(2.0)
@@ -222,6 +256,7 @@ def test_fit_with_an_ensemble_reports_sigma_and_horizon(tmp_path):
     assert res["cs_std"] is not None and res["cs_std"] > 0
     assert res["t0_std"] is not None and -1 <= res["corr_cs_t0"] <= 1
     assert res["horizon_s"] is None or 0 < res["horizon_s"] < 0.2
+    assert res["cs_widening"] > 0 and res["t0_widening"] > 0
 
 
 def _profile(c, f, t0, k0):
