@@ -14,7 +14,7 @@ import os
 import sys
 
 from calibrate.data import Z_WINDOW
-from calibrate.loss import BOUNDS, FIT_NAMES
+from calibrate.loss import BOUNDS, FIT_NAMES, RESOLUTION_ERROR
 from jaxsph.cli import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
@@ -229,6 +229,15 @@ def build_parser():
         type=_nonneg("jitter"),
         default=0.05,
         help="largest initial displacement of the members, in units of dx",
+    )
+    f.add_argument(
+        "--resolution-error",
+        type=_nonneg("resolution-error"),
+        default=RESOLUTION_ERROR,
+        metavar="DX",
+        help="the model's error (sd, in dx) of its front and height against the experiment, "
+        "beside the data's own: a particle front is quantised to the spacing (default "
+        "1/sqrt(12), uniform over one dx; 0 for none; a --synthetic twin takes 0)",
     )
     f.add_argument(
         "--seed", type=_count("seed", minimum=0), default=0, help="seed of the members' jitter"
@@ -581,7 +590,8 @@ def cmd_fit(a) -> int:
         )
 
     ens = (f"; {pb.members} members jittered by {pb.jitter:g} dx (seed {pb.seed}), "
-           f"{'+'.join(pb.observables)}" if pb.likelihood else "")  # fmt: skip
+           f"{'+'.join(pb.observables)}, resolution error {pb.resolution_error:.3g} dx"
+           if pb.likelihood else "")  # fmt: skip
     print(
         f"fitting {', '.join(names)} to {pb.data.name} (L = {pb.data.L} m): "
         f"{sc.config.dim}D, nx {a.nx}, {sc.config.n_fluid} fluid particles, "
@@ -832,7 +842,8 @@ def likelihood_problem(pb, a):
     if not (a.members > 1 or obs != ("front",) or a.synthetic_t0 is not None):
         return pb
     pb = dataclasses.replace(pb, likelihood=True, observables=obs, members=a.members,
-                             jitter=a.jitter, seed=a.seed)  # fmt: skip
+                             jitter=a.jitter, seed=a.seed,
+                             resolution_error=a.resolution_error)  # fmt: skip
     from calibrate.likelihood import series
 
     series(pb)  # a series without a stated error: one line, exit 2
@@ -972,6 +983,7 @@ def synthetic_problem(pb, cs_true: float, *, t0: float = 0.0):
     from calibrate.likelihood import series
     from calibrate.uncertainty import history_evaluator
 
+    pb = dataclasses.replace(pb, resolution_error=0.0)  # the data share the model's lattice
     twin = dataclasses.replace(pb, members=1, seed=pb.seed + 1)
     t, hist = history_evaluator(twin)(cs_true)
     rng = np.random.default_rng(pb.seed + 1)

@@ -14,7 +14,10 @@ ensemble mean mu_si and unbiased variance var_si. The negative log-likelihood is
 sd_si the series' stated measurement error (jaxsph.experiments): the experiment is one
 more realisation of the flow, so its distance from the members' mean has the members'
 scatter, plus that of a mean taken over M of them (the 1/M), plus the measurement
-error. With one member var = 0 and the NLL is a weighted least squares.
+error. With one member var = 0 and the NLL is a weighted least squares. For the
+front and the height sd_si also holds, in quadrature, the model's resolution error
+(problem.resolution_error dx, in the series' units): the members are particle flows
+whose front and height are quantised to the spacing dx, and the experiment is not.
 
 The 1 / var_si of M members is itself noisy, and on average too large by
 (M - 1) / (M - 3) (1.40 at M = 8, 1.15 at M = 16) where var_si dominates sd_si^2; that
@@ -103,15 +106,21 @@ def ensemble_histories(problem: Problem, params, *, states=None):
 
 
 def member_points(problem: Problem, t, hist, t0):
-    """(members' values (M, P), data y (P,), stated errors sd (P,)) at every point of
-    every observed series in turn, the histories read at t_i - t0 in the series' units.
-    Differentiable in hist and t0."""
+    """(members' values (M, P), data y (P,), errors sd (P,)) at every point of every
+    observed series in turn, the histories read at t_i - t0 in the series' units. sd:
+    the stated measurement error, and for the front and the height the model's
+    resolution error (problem.resolution_error dx) in quadrature. Differentiable in
+    hist and t0."""
     vals, ys, sds = [], [], []
     for s, h in zip(series(problem), hist, strict=True):
         ts = jnp.asarray(s.t, h.dtype) - t0
         vals.append(jax.vmap(jnp.interp, (None, None, 0))(ts, t, h) / s.scale)
         ys.append(jnp.asarray(s.y, h.dtype))
-        sds.append(jnp.broadcast_to(jnp.asarray(s.sd, h.dtype), ts.shape))
+        sd = jnp.broadcast_to(jnp.asarray(s.sd, h.dtype), ts.shape)
+        if s.kind in ("front", "height") and problem.resolution_error:
+            res = problem.resolution_error * problem.scene.config.dx / s.scale
+            sd = jnp.sqrt(sd**2 + res**2)
+        sds.append(sd)
     return jnp.concatenate(vals, 1), jnp.concatenate(ys), jnp.concatenate(sds)
 
 

@@ -47,6 +47,13 @@ BOUNDS["cs2"] = (0.0, BOUNDS["cs"][1] ** 2)
 SHIFT_GRID = 401
 
 
+#: The model's resolution error (sd, in dx) of its front and height against a continuum
+#: experiment: a particle front is quantised to the spacing, taken as uniform over one
+#: dx (1 / sqrt(12), the convention of the datasets' rounding errors). Not applied to
+#: a twin, whose data the same lattice made.
+RESOLUTION_ERROR = 1.0 / math.sqrt(12.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class Problem:
     """A calibration problem: a scene, a dataset, and how the front is compared."""
@@ -67,6 +74,9 @@ class Problem:
     front: str = "soft"  # front.FRONTS
     front_count: int = 0  # particles ahead of the "quantile" front
     z_max: float = Z_WINDOW  # front points beyond this Z are left out (Dataset.window)
+    # The model's front and height are quantised to the particle spacing: the likelihood
+    # adds an error of this many dx (sd) to each of their points (RESOLUTION_ERROR).
+    resolution_error: float = 0.0
     # observables may also name the scene's gauges (scene.gauges) whose series the
     # dataset holds (Dataset.with_gauges); the likelihood compares them.
 

@@ -48,6 +48,20 @@ def test_nll_is_the_gaussian_of_a_new_realisation_about_the_members_mean(scene):
     assert got == pytest.approx(want, rel=1e-12)
 
 
+def test_the_resolution_error_adds_a_fraction_of_dx_to_each_front_point_in_quadrature():
+    import types
+
+    dx = 0.2 * L  # so 0.5 dx is 0.1 in Z
+    lattice = types.SimpleNamespace(config=types.SimpleNamespace(dx=dx))
+    pb = _problem(lattice, [0.1, 0.2], [1.5, 2.0], [0.1, 0.2], resolution_error=0.5)
+    t = jnp.asarray([0.0, 0.1, 0.2, 0.3])
+    h = jnp.asarray([[1.0, 1.4, 2.0, 2.5], [1.0, 1.8, 2.2, 2.5]]) * L
+    got = float(nll_from_histories(pb, t, (h,), 0.0))
+    v = 1.5 * np.array([0.08, 0.02]) + np.array([0.1, 0.2]) ** 2 + 0.1**2
+    want = 0.5 * np.sum((np.array([1.6, 2.1]) - [1.5, 2.0]) ** 2 / v + np.log(2 * np.pi * v))
+    assert got == pytest.approx(want, rel=1e-12)
+
+
 def _linear(t, speed, t0=0.0):
     """A front at Z = 1 until t0, then moving at ``speed`` (1/s)."""
     return 1.0 + speed * np.maximum(np.asarray(t) - t0, 0.0)
@@ -376,6 +390,29 @@ def test_a_misfit_beyond_the_errors_widens_sigma_by_the_birge_factor():
 
 
 @pytest.mark.slow
+def test_martin_moyce_agrees_with_the_nx10_ensemble_within_its_errors_and_resolution():
+    """At the command line's fit of Martin & Moyce's front and height (nx = 10, 8
+    members, C_S = 0.017, t0 = 9.3 ms) the misfit chi^2 per point is about 2 once the
+    model's resolution error (dx / sqrt(12)) joins the table's rounding error; without
+    it one early front point lies 20-30 sd off and chi^2 / dof is above 20."""
+    from calibrate.likelihood import chi2_from_histories
+    from calibrate.loss import RESOLUTION_ERROR
+    from calibrate.uncertainty import history_evaluator
+    from jaxsph.experiments import load
+    from jaxsph.scenes import dam_break
+
+    sc = dam_break(nx=10, precision="float64", column_width=0.05715)
+    pb = Problem(scene=sc, data=load("martin-moyce-1952-n2"), likelihood=True,
+                 observables=("front", "height"), members=8, jitter=0.05,
+                 resolution_error=RESOLUTION_ERROR)  # fmt: skip
+    t, hist = history_evaluator(pb)(0.0168)
+    t, hist = jnp.asarray(t), tuple(jnp.asarray(h) for h in hist)
+    chi2, n = chi2_from_histories(pb, t, hist, 0.00933)
+    bare, _ = chi2_from_histories(dataclasses.replace(pb, resolution_error=0.0), t, hist, 0.00933)
+    assert n == 23 and chi2 / (n - 2) < 3.0 and bare / (n - 2) > 20.0
+
+
+@pytest.mark.slow
 def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
     """The command line's default method end to end at nx = 5 (2 members, 3 + 3 C_S
     values): C_S +- sigma inside the bounds, the Birge ratio of the Martin & Moyce
@@ -388,7 +425,7 @@ def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
     small = ["--nx", "5", "--dt", "2e-4", "--members", "2", "--scan", "3", "--refine", "3"]
     out = tmp_path / "fit.json"
     rc = main(["fit", *small, "--data", "martin-moyce-1952-n2", "--observables",
-               "front,height", "--json", str(out)])  # fmt: skip
+               "front,height", "--resolution-error", "0", "--json", str(out)])  # fmt: skip
     assert rc == 0
     res = json.loads(out.read_text())
     assert res["method"] == "scan" and 0 <= res["cs"] <= 0.4
@@ -396,8 +433,8 @@ def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
     assert len(res["profile"]["cs"]) >= 5 and res["t0_std"] > 0
     joint, figure = tmp_path / "joint.json", tmp_path / "joint.png"
     rc = main(["fit", *small, "--data", "koshizuka-oka-1996,martin-moyce-1952-n2",
-               "--observables", "front,height", "--json", str(joint), "--plot",
-               str(figure)])  # fmt: skip
+               "--observables", "front,height", "--resolution-error", "0", "--json",
+               str(joint), "--plot", str(figure)])  # fmt: skip
     assert rc == 0 and figure.stat().st_size > 0
     both = json.loads(joint.read_text())
     assert set(both["t0"]) == {"koshizuka-oka-1996", "martin-moyce-1952-n2"}
