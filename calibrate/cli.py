@@ -738,7 +738,8 @@ def _fit_joint(a, names) -> int:
         print(f"{pb.data.name} (L = {pb.data.L} m): {c.dim}D, nx {a.nx}, {c.n_fluid} fluid "
               f"particles, {pb.n_blocks * c.rebuild_every} steps of {c.dt:g} s; "
               f"{pb.members} members jittered by {pb.jitter:g} dx (seed {pb.seed}), "
-              f"{'+'.join(pb.observables)}", flush=True)  # fmt: skip
+              f"{'+'.join(pb.observables)}, resolution error {pb.resolution_error:.3g} dx",
+              flush=True)  # fmt: skip
 
     def show(k, c, f, s):
         print(f"scan {problems[k].data.name:>22s}  C_S {c:.4f}  NLL {f:.4f}  best t0 "

@@ -45,6 +45,7 @@ CASES = [
     (RUN + ["--t-end", "0.1", "--save-every", "0.5"], "--save-every 0.5 s must not exceed"),
     (FIT + ["--iterations", "-1"], "iterations must be at least 0, not -1"),
     (FIT + ["--members", "0"], "members must be at least 1, not 0"),
+    (FIT + ["--resolution-error", "-0.1"], "resolution-error must be >= 0, not -0.1"),
     (FIT + ["--scan", "2"], "scan must be at least 3, not 2"),
     (FIT + ["--method", "scan", "--members", "1"], "--method scan fits --params cs or cs,t0"),
     (FIT + ["--params", "cs,eps"], "use --method gradient for eps"),
