@@ -283,16 +283,18 @@ def profile(
 
 
 def refine_grid(scan, count: int, *, cut: float = 2 * 20.0, bounds=(0.0, 0.4)):
-    """``count`` C_S values across the bottom of a coarse scan: from half a coarse step
-    below the lowest to half a step above the highest point within ``cut`` of its
-    minimum, inside ``bounds``."""
+    """C_S values across the bottom of a coarse scan: ``count`` evenly from half a
+    coarse step below the lowest to half a step above the highest point within ``cut``
+    of its minimum, inside ``bounds``, less those the scan already ran (a value at a
+    bound, or on the coarse grid, would only repeat a run with the same result)."""
     c, f = np.asarray(scan.cs, float), np.asarray(scan.nll, float)
     order = np.argsort(c)
     c, f = c[order], f[order]
     low = c[f - f.min() <= cut]
     half = 0.5 * (float(np.min(np.diff(c))) if len(c) > 1 else 0.05)
     lo, hi = max(bounds[0], low.min() - half), min(bounds[1], low.max() + half)
-    return np.linspace(lo, hi, count)
+    values = np.linspace(lo, hi, count)
+    return values[~np.isin(values, c)]
 
 
 def scan_fit(problem: Problem, cs_values, *, refine: int = 0, evaluate=None, callback=None):
@@ -322,8 +324,9 @@ def scan_fit(problem: Problem, cs_values, *, refine: int = 0, evaluate=None, cal
         return profile_scan(pb, values, evaluate=ev, callback=record)
 
     scan = scan_of(cs_values)
-    if refine:
-        scan = scan.merged(scan_of(refine_grid(scan, refine)))
+    more = refine_grid(scan, refine) if refine else ()
+    if len(more):
+        scan = scan.merged(scan_of(more))
     est = scan_estimate(scan)
     best = min(history, key=lambda r: r["loss"])
     res = FitResult(theta={"cs": est.cs, "t0": est.t0}, loss_initial=history[0]["loss"],
@@ -368,8 +371,9 @@ def joint_scan_fit(problems, cs_values, *, refine: int = 0, evaluate=None, callb
         return ProfileScan(scans[0].cs, nll, scans[0].t0, scans[0].t0_curvature)
 
     scans = scan_all(np.asarray(cs_values, float))
-    if refine:
-        more = scan_all(refine_grid(total(scans), refine))
+    values = refine_grid(total(scans), refine) if refine else ()
+    if len(values):
+        more = scan_all(values)
         scans = [s.merged(m) for s, m in zip(scans, more, strict=True)]
     joint = total(scans)
     est = [scan_estimate(ProfileScan(joint.cs, joint.nll, s.t0, s.t0_curvature / birge_ratio(s)),
