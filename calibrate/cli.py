@@ -717,6 +717,7 @@ def _fit_joint(a, names) -> int:
     import numpy as np
 
     from calibrate.fit import joint_scan_fit
+    from calibrate.uncertainty import history_evaluator, joint_spread, realisation_parts
 
     datasets = [s.strip() for s in a.data.split(",") if s.strip()]
     if len(datasets) < 2 or len(set(datasets)) != len(datasets):
@@ -747,8 +748,21 @@ def _fit_joint(a, names) -> int:
 
     grid = np.linspace(*BOUNDS["cs"], a.scan)
     start = time.perf_counter()
-    scans, joint, est = joint_scan_fit(problems, grid, refine=a.refine, callback=show)
+    evs = [history_evaluator(pb) for pb in problems]
+    scans, joint, est = joint_scan_fit(problems, grid, refine=a.refine, evaluate=evs,
+                                       callback=show)  # fmt: skip
     seconds = time.perf_counter() - start
+    widening = None
+    if a.members > 1 and math.isfinite(est[0].cs_std):
+        # How far one more realisation of each experiment moves the joint fit (its
+        # members' correlation in time and its misfit, uncertainty.joint_spread): three
+        # ensemble runs per experiment; the sigmas widened by it, never narrowed.
+        parts = [realisation_parts(pb, est[0].cs, ek.t0, evaluate=ev)
+                 for pb, ek, ev in zip(problems, est, evs, strict=True)]  # fmt: skip
+        cov, ind = joint_spread(parts, [ek.birge for ek in est])
+        widening = np.maximum(1.0, np.sqrt(np.diag(cov) / np.diag(ind)))
+        est = [ek._replace(cs_std=ek.cs_std * widening[0], t0_std=ek.t0_std * widening[k + 1])
+               for k, ek in enumerate(est)]  # fmt: skip
     e = est[0]
     print(f"C_S = {e.cs:.4f} +- {e.cs_std:.4f} (profile likelihood) +- {e.cs_mc:.4f} (Monte "
           f"Carlo)   from {int(e.used.sum())} of {len(e.used)} points of the summed "
@@ -757,6 +771,13 @@ def _fit_joint(a, names) -> int:
         print(f"  t0 {pb.data.name}: {1e3 * ek.t0:.2f} +- {1e3 * ek.t0_std:.2f} ms   corr "
               f"with C_S {ek.corr:+.2f}   chi^2 / dof {ek.birge:.1f}"
               + (" (its NLL divided by it)" if ek.birge > 1 else ""))  # fmt: skip
+    if widening is not None:
+        moves = ", ".join(f"t0 {pb.data.name} {f:.2f}x"
+                          for pb, f in zip(problems, widening[1:], strict=True))  # fmt: skip
+        print(f"correlation in time: one more realisation of each experiment moves C_S "
+              f"{widening[0]:.2f}x, {moves} as far as the NLLs' independent points and "
+              f"misfits say (linearised over {a.members} members each); the sigmas above "
+              f"are widened by that, never narrowed")  # fmt: skip
     if a.plot:
         plot_joint(a.plot, problems, scans, joint, e)
     _write_json(
@@ -766,6 +787,9 @@ def _fit_joint(a, names) -> int:
          "t0_std": {pb.data.name: ek.t0_std for pb, ek in zip(problems, est, strict=True)},
          "corr_cs_t0": {pb.data.name: ek.corr for pb, ek in zip(problems, est, strict=True)},
          "birge": {pb.data.name: ek.birge for pb, ek in zip(problems, est, strict=True)},
+         "cs_widening": None if widening is None else float(widening[0]),
+         "t0_widening": None if widening is None else
+         {pb.data.name: float(f) for pb, f in zip(problems, widening[1:], strict=True)},
          "members": a.members, "jitter": a.jitter, "seed": a.seed, "method": "scan",
          "data": datasets, "observables": [list(pb.observables) for pb in problems],
          "profile": {"cs": joint.cs.tolist(), "nll": joint.nll.tolist(),

@@ -30,7 +30,8 @@ the data carry less information than the NLL's curvature says. ``linearised_spre
 measures how far the fit would move were the data one more realisation, from the
 members themselves (each taken in turn as the data, linearised about the fit: the
 sandwich covariance of a misspecified likelihood); ``realisation_spread`` evaluates it
-at a fit, and the fit widens its sigmas by the ratio.
+at a fit, and the fit widens its sigmas by the ratio. ``joint_spread`` does the same
+for one C_S fitted to several experiments, each with its own t0.
 """
 
 from __future__ import annotations
@@ -60,7 +61,9 @@ CS_STEP = 0.02
 def history_evaluator(problem: Problem, log=None):
     """cs -> (t (B+1,), histories (one (M, B+1) array per observable, m)) as numpy: the
     problem's ensemble, compiled once, re-run with a grown neighbour capacity while it
-    overflows (loss.Adaptive). The same jittered states at every C_S."""
+    overflows (loss.Adaptive). The same jittered states at every C_S, so a value asked
+    for again (the uncertainty and the realisation spread both read cs and cs +- step)
+    is answered from memory, not run again."""
 
     def build(pb):
         states = replicate(pb.scene, members=pb.members, jitter=pb.jitter, seed=pb.seed)
@@ -73,9 +76,14 @@ def history_evaluator(problem: Problem, log=None):
     run = Adaptive(build, problem, flags=lambda out: out[2], log=log)
     dtype = problem.scene.dtype
 
+    done = {}
+
     def evaluate(cs):
-        t, hist, _ = run(jnp.asarray(abs(float(cs)), dtype))  # even in C_S
-        return np.asarray(t), tuple(np.asarray(h) for h in hist)
+        key = abs(float(cs))  # even in C_S
+        if key not in done:
+            t, hist, _ = run(jnp.asarray(key, dtype))
+            done[key] = np.asarray(t), tuple(np.asarray(h) for h in hist)
+        return done[key]
 
     return evaluate
 
@@ -152,14 +160,45 @@ def linearised_spread(jac, members, sd):
     points: its covariance is the members' (1 + 1/M) plus the measurement's, and the fit
     moves by A^-1 B A^-1 with B = J^T W cov(r) W J (the sandwich of a misspecified
     likelihood), taken from the M members one by one as if each were the data."""
+    return _sandwich(*linearised_parts(jac, members, sd))
+
+
+def _sandwich(a, b):
+    """(A^-1 B A^-1, A^-1)."""
+    a_inv = np.linalg.inv(a)
+    return a_inv @ b @ a_inv, a_inv
+
+
+def linearised_parts(jac, members, sd):
+    """(A, B) of linearised_spread, (K, K) each: the NLL's curvature J^T W J and the
+    covariance of its score J^T W r under one more realisation. Independent experiments
+    add both (joint_spread)."""
     jac, y, sd = np.asarray(jac, float), np.asarray(members, float), np.asarray(sd, float)
     m = y.shape[0]
     d = y - y.mean(0)
     w = 1.0 / ((d**2).sum(0) / (m - 1) * (1.0 + 1.0 / m) + sd**2)
-    a_inv = np.linalg.inv(jac.T @ (w[:, None] * jac))
     score = (d * w) @ jac  # (M, K): J^T W d of each member
     b = (1.0 + 1.0 / m) * score.T @ score / (m - 1) + jac.T @ (((w * sd) ** 2)[:, None] * jac)
-    return a_inv @ b @ a_inv, a_inv
+    return jac.T @ (w[:, None] * jac), b
+
+
+def joint_spread(parts, birges):
+    """(cov, cov_independent) of (C_S, t0_1, ..., t0_K) fitted to K experiments at once,
+    as linearised_spread has it for one: parts[k] = (A_k, B_k) of experiment k in its
+    (C_S, t0_k) (linearised_parts, realisation_parts), birges[k] the Birge ratio its
+    NLL is divided by in the joint profile (fit.joint_scan_fit). Its members are
+    independent of the other experiments', so the curvatures A_k / beta_k add, and so
+    do the scores' covariances (B_k + (beta_k - 1) A_k) / beta_k^2: the members' share
+    and the misfit beyond it ((beta_k - 1) v per point, independent, as the Birge ratio
+    models it). With every B_k = A_k the sandwich is the tempered curvature's inverse,
+    cov_independent; for K = 1 it is the single fit's widening."""
+    k = len(parts)
+    a_sum, s_sum = np.zeros((k + 1, k + 1)), np.zeros((k + 1, k + 1))
+    for i, ((a, b), beta) in enumerate(zip(parts, birges, strict=True)):
+        at = np.ix_([0, i + 1], [0, i + 1])
+        a_sum[at] += np.asarray(a) / beta
+        s_sum[at] += (np.asarray(b) + (beta - 1.0) * np.asarray(a)) / beta**2
+    return _sandwich(a_sum, s_sum)
 
 
 class Spread(NamedTuple):
@@ -184,9 +223,29 @@ def realisation_spread(
     fit_t0: bool = True,
     evaluate=None,
 ) -> Spread:
-    """linearised_spread at (cs, t0): d mean / dC_S by the central difference of step
-    ``step`` (common random numbers, as uncertainty), d mean / dt0 exact on the stored
-    histories; three ensemble runs."""
+    """linearised_spread at (cs, t0) (realisation_parts); three ensemble runs."""
+    cov, ind = _sandwich(*realisation_parts(problem, cs, t0, step=step, fit_t0=fit_t0,
+                                            evaluate=evaluate))  # fmt: skip
+    sd_, ind_sd = np.sqrt(np.diag(cov)), np.sqrt(np.diag(ind))
+    nan = float("nan")
+    if not fit_t0:
+        return Spread(float(sd_[0]), nan, nan, float(sd_[0] / ind_sd[0]), nan)
+    return Spread(float(sd_[0]), float(sd_[1]), float(cov[0, 1] / (sd_[0] * sd_[1])),
+                  float(sd_[0] / ind_sd[0]), float(sd_[1] / ind_sd[1]))  # fmt: skip
+
+
+def realisation_parts(
+    problem: Problem,
+    cs: float,
+    t0: float,
+    *,
+    step: float = CS_STEP,
+    fit_t0: bool = True,
+    evaluate=None,
+):
+    """linearised_parts at (cs, t0), in (C_S, t0) or (C_S,) without ``fit_t0``: d mean /
+    dC_S by the central difference of step ``step`` (common random numbers, as
+    uncertainty), d mean / dt0 exact on the stored histories; three ensemble runs."""
     ev = history_evaluator(problem) if evaluate is None else evaluate
 
     def points(c):
@@ -201,13 +260,7 @@ def realisation_spread(
             / (2.0 * step)]  # fmt: skip
     if fit_t0:
         cols.append(jax.jacfwd(lambda s: at(s)[0].mean(0))(s0))
-    cov, ind = linearised_spread(np.stack([np.asarray(c) for c in cols], 1), y, sd)
-    sd_, ind_sd = np.sqrt(np.diag(cov)), np.sqrt(np.diag(ind))
-    nan = float("nan")
-    if not fit_t0:
-        return Spread(float(sd_[0]), nan, nan, float(sd_[0] / ind_sd[0]), nan)
-    return Spread(float(sd_[0]), float(sd_[1]), float(cov[0, 1] / (sd_[0] * sd_[1])),
-                  float(sd_[0] / ind_sd[0]), float(sd_[1] / ind_sd[1]))  # fmt: skip
+    return linearised_parts(np.stack([np.asarray(c) for c in cols], 1), y, sd)
 
 
 class ProfileScan(NamedTuple):

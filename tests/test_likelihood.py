@@ -13,6 +13,8 @@ from calibrate.loss import Problem
 from calibrate.uncertainty import (
     _t0_derivatives,
     horizon,
+    joint_spread,
+    linearised_parts,
     linearised_spread,
     profile_interval,
     profile_scan,
@@ -169,6 +171,58 @@ def test_linearised_spread_predicts_the_scatter_of_fits_to_correlated_realisatio
     # Independent deviations: the two agree, and both predict the scatter.
     cov, ind = linearised_spread(jac, rng.standard_normal((4000, p)) * 0.01, sd)
     assert np.sqrt(np.diag(cov)) == pytest.approx(np.sqrt(np.diag(ind)), rel=0.05)
+
+
+def test_joint_spread_predicts_the_scatter_of_a_joint_fit_to_two_experiments():
+    """One shared parameter (the C_S-like slope) and an offset per experiment (its
+    t0), fitted to two experiments at once with the NLL's weights, each experiment's
+    divided by its Birge ratio as the joint profile does: the first's deviations are
+    AR(1) with rho 0.9, the second's rho 0.6 plus an independent misfit of 3 times its
+    variance (Birge ratio 4). Over 1500 draws joint_spread, from each draw's 32 members
+    per experiment and the two ratios, predicts the scatter of all three fitted values
+    (measured 2 %, 1 % and 6 % short; without the misfit's share the second offset is
+    20 % short); the tempered curvature alone misses the shared one by far. With fewer
+    members the prediction falls short because the members that set the weights also
+    estimate the scatter they are weighed by: measured 6-10 % at 16 members and 13-19 %
+    at 8."""
+    rng = np.random.default_rng(1)
+    m, draws, beta = 32, 1500, (1.0, 4.0)
+    exps = []
+    for p, rho, shape in ((40, 0.9, lambda t: t), (25, 0.6, lambda t: t**2)):
+        t = np.linspace(0.0, 1.0, p)
+        lag = np.abs(np.arange(p)[:, None] - np.arange(p)[None])
+        exps.append((np.stack([shape(t), np.ones(p)], 1),
+                     np.linalg.cholesky(0.01**2 * rho**lag), np.full(p, 0.003)))  # fmt: skip
+    v_true = [0.01**2 * (1.0 + 1.0 / m) + sd**2 for _, _, sd in exps]
+    fits, predicted, independent = [], [], []
+    for k in range(draws):
+        a, g, parts = np.zeros((3, 3)), np.zeros(3), []
+        for i, ((jac, chol, sd), b) in enumerate(zip(exps, beta, strict=True)):
+            p = len(sd)
+            members = (chol @ rng.standard_normal((p, m))).T
+            misfit = np.sqrt((b - 1.0) * v_true[i]) * rng.standard_normal(p)
+            data = chol @ rng.standard_normal(p) + sd * rng.standard_normal(p) + misfit
+            d = members - members.mean(0)
+            w = 1.0 / (d.var(0, ddof=1) * (1.0 + 1.0 / m) + sd**2) / b
+            at = np.ix_([0, i + 1], [0, i + 1])
+            a[at] += jac.T @ (w[:, None] * jac)
+            g[[0, i + 1]] += jac.T @ (w * (data - members.mean(0)))
+            parts.append(linearised_parts(jac, members, sd))
+        fits.append(np.linalg.solve(a, g))
+        if k < 300:
+            cov, ind = joint_spread(parts, beta)
+            predicted.append(np.diag(cov))
+            independent.append(np.diag(ind))
+    scatter = np.std(fits, 0)
+    assert np.sqrt(np.mean(predicted, 0)) == pytest.approx(scatter, rel=0.12)
+    assert np.sqrt(np.mean(independent, 0))[0] < scatter[0] / 2.0
+    # One experiment: the single fit's widening, sqrt((f^2 + beta - 1) / beta).
+    jac, chol, sd = exps[0]
+    members = (chol @ rng.standard_normal((len(sd), m))).T
+    cov1, ind1 = linearised_spread(jac, members, sd)
+    cov, ind = joint_spread([linearised_parts(jac, members, sd)], [4.0])
+    f2 = np.diag(cov1) / np.diag(ind1)
+    assert np.diag(cov) / np.diag(ind) == pytest.approx((f2 + 3.0) / 4.0, rel=1e-9)
 
 
 def _members(mean, sd):
@@ -417,7 +471,8 @@ def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
     """The command line's default method end to end at nx = 5 (2 members, 3 + 3 C_S
     values): C_S +- sigma inside the bounds, the Birge ratio of the Martin & Moyce
     misfit (far above 1 at this resolution), the scanned profile; and the joint fit of
-    both datasets, one C_S and a t0 each, with its figure of the profiles."""
+    both datasets, one C_S and a t0 each, its widening and its figure of the
+    profiles."""
     import json
 
     from calibrate.cli import main
@@ -440,3 +495,5 @@ def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
     assert set(both["t0"]) == {"koshizuka-oka-1996", "martin-moyce-1952-n2"}
     assert both["observables"] == [["front"], ["front", "height"]]
     assert 0 < both["cs_std"] < 0.4 and both["birge"]["martin-moyce-1952-n2"] > 1
+    # The joint sigmas carry the realisations' widening (never below 1).
+    assert both["cs_widening"] >= 1.0 and set(both["t0_widening"]) == set(both["t0"])
