@@ -759,10 +759,20 @@ def _fit_joint(a, names) -> int:
         # ensemble runs per experiment; the sigmas widened by it, never narrowed.
         parts = [realisation_parts(pb, est[0].cs, ek.t0, evaluate=ev)
                  for pb, ek, ev in zip(problems, est, evs, strict=True)]  # fmt: skip
-        cov, ind = joint_spread(parts, [ek.birge for ek in est])
-        widening = np.maximum(1.0, np.sqrt(np.diag(cov) / np.diag(ind)))
-        est = [ek._replace(cs_std=ek.cs_std * widening[0], t0_std=ek.t0_std * widening[k + 1])
-               for k, ek in enumerate(est)]  # fmt: skip
+        try:
+            cov, ind = joint_spread(parts, [ek.birge for ek in est])
+            widening = np.sqrt(np.diag(cov) / np.diag(ind))
+        except np.linalg.LinAlgError:  # a derivative column of zeros: no curvature
+            widening = np.full(len(est) + 1, np.nan)
+        if np.all(np.isfinite(widening)):
+            widening = np.maximum(1.0, widening)
+            est = [ek._replace(cs_std=ek.cs_std * widening[0],
+                               t0_std=ek.t0_std * widening[k + 1])
+                   for k, ek in enumerate(est)]  # fmt: skip
+        else:
+            print("note: the linearised spread of the realisations is singular at the fit; "
+                  "the sigmas are not widened for points correlated in time")  # fmt: skip
+            widening = None
     e = est[0]
     print(f"C_S = {e.cs:.4f} +- {e.cs_std:.4f} (profile likelihood) +- {e.cs_mc:.4f} (Monte "
           f"Carlo)   from {int(e.used.sum())} of {len(e.used)} points of the summed "

@@ -177,16 +177,16 @@ def test_joint_spread_predicts_the_scatter_of_a_joint_fit_to_two_experiments():
     """One shared parameter (the C_S-like slope) and an offset per experiment (its
     t0), fitted to two experiments at once with the NLL's weights, each experiment's
     divided by its Birge ratio as the joint profile does: the first's deviations are
-    AR(1) with rho 0.9, the second's rho 0.6 plus an independent misfit of 3 times its
-    variance (Birge ratio 4). Over 1500 draws joint_spread, from each draw's 32 members
-    per experiment and the two ratios, predicts the scatter of all three fitted values
-    (measured 2 %, 1 % and 6 % short; without the misfit's share the second offset is
-    20 % short); the tempered curvature alone misses the shared one by far. With fewer
+    AR(1) with rho 0.9, the second's rho 0.6, each with an independent misfit (Birge
+    ratios 2 and 4). Over 1500 draws joint_spread, from each draw's 32 members per
+    experiment and the two ratios, predicts the scatter of all three fitted values
+    (measured 3 %, 2 % and 6 % short; without the misfits' share 11 %, 8 % and 24 %
+    short); the tempered curvature alone says half to two thirds of each. With fewer
     members the prediction falls short because the members that set the weights also
-    estimate the scatter they are weighed by: measured 6-10 % at 16 members and 13-19 %
+    estimate the scatter they are weighed by: measured 6-10 % at 16 members and 15-20 %
     at 8."""
     rng = np.random.default_rng(1)
-    m, draws, beta = 32, 1500, (1.0, 4.0)
+    m, draws, beta = 32, 1500, (2.0, 4.0)
     exps = []
     for p, rho, shape in ((40, 0.9, lambda t: t), (25, 0.6, lambda t: t**2)):
         t = np.linspace(0.0, 1.0, p)
@@ -215,7 +215,7 @@ def test_joint_spread_predicts_the_scatter_of_a_joint_fit_to_two_experiments():
             independent.append(np.diag(ind))
     scatter = np.std(fits, 0)
     assert np.sqrt(np.mean(predicted, 0)) == pytest.approx(scatter, rel=0.12)
-    assert np.sqrt(np.mean(independent, 0))[0] < scatter[0] / 2.0
+    assert np.all(np.sqrt(np.mean(independent, 0)) < scatter / 1.4)
     # One experiment: the single fit's widening, sqrt((f^2 + beta - 1) / beta).
     jac, chol, sd = exps[0]
     members = (chol @ rng.standard_normal((len(sd), m))).T
