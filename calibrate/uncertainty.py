@@ -214,18 +214,11 @@ class Spread(NamedTuple):
     t0_factor: float
 
 
-def realisation_spread(
-    problem: Problem,
-    cs: float,
-    t0: float,
-    *,
-    step: float = CS_STEP,
-    fit_t0: bool = True,
-    evaluate=None,
-) -> Spread:
-    """linearised_spread at (cs, t0) (realisation_parts); three ensemble runs."""
-    cov, ind = _sandwich(*realisation_parts(problem, cs, t0, step=step, fit_t0=fit_t0,
-                                            evaluate=evaluate))  # fmt: skip
+def realisation_spread(problem: Problem, cs: float, t0: float, *, fit_t0: bool = True,
+                       **kw) -> Spread:  # fmt: skip
+    """linearised_spread at (cs, t0), with realisation_parts's keywords (step,
+    evaluate); three ensemble runs."""
+    cov, ind = _sandwich(*realisation_parts(problem, cs, t0, fit_t0=fit_t0, **kw))
     sd_, ind_sd = np.sqrt(np.diag(cov)), np.sqrt(np.diag(ind))
     nan = float("nan")
     if not fit_t0:
