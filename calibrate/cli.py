@@ -280,6 +280,22 @@ def build_parser():
         f.add_argument(f"--{name}", type=_count(name, minimum=minimum), metavar=metavar,
                        default=default, help=text)  # fmt: skip
     f.add_argument(
+        "--values",
+        type=_number_list,
+        default=None,
+        metavar="LIST",
+        help="--method scan: comma-separated C_S values to scan instead of --scan's even "
+        "grid over [0, 0.4] (then --refine more across their bottom)",
+    )
+    f.add_argument(
+        "--cache",
+        default=None,
+        metavar="DIR",
+        help="write each ensemble run's histories into this folder as it finishes, and "
+        "read back the runs it holds instead of running them again (keyed on the problem "
+        "and the jaxsph version): run the same command again to resume an interrupted fit",
+    )
+    f.add_argument(
         "--plot", default=None, metavar="FILE.png", help="write a figure of the fit here"
     )
     g = sub.add_parser(
@@ -481,9 +497,37 @@ def load_data(a, *, t_end: float | None = None):
 
 
 def _check_outputs(a) -> None:
-    """UsageError before any work where --json (or --plot) cannot be written."""
+    """UsageError before any work where --json (or --plot) cannot be written, or the
+    --cache folder cannot be made or written."""
     check_output(a.json, option="--json")
     check_plot(getattr(a, "plot", None))
+    cache = getattr(a, "cache", None)
+    if cache is not None:
+        if os.path.exists(cache) and not os.path.isdir(cache):
+            raise UsageError(f"--cache {cache} is a file; give a folder")
+        if not os.path.isdir(cache):
+            check_output(cache, option="--cache")
+        elif not os.access(cache, os.W_OK):
+            raise UsageError(f"--cache {cache}: the folder is not writable")
+
+
+def _scan_grid(a):
+    """The scan's C_S values: --values, checked (within the bounds of C_S, at least
+    three distinct), or --scan evenly over the bounds."""
+    import numpy as np
+
+    from calibrate.uncertainty import distinct
+
+    lo, hi = BOUNDS["cs"]
+    if a.values is None:
+        return np.linspace(lo, hi, a.scan)
+    v = np.asarray([float(x) for x in a.values.split(",")])
+    if v.min() < lo or v.max() > hi:
+        raise UsageError(f"--values {a.values}: each C_S must lie in [{lo}, {hi}]")
+    v = v[distinct(v)]
+    if len(v) < 3:
+        raise UsageError(f"--values {a.values}: give at least three different C_S")
+    return np.sort(v)
 
 
 def _write_json(path, obj):
@@ -564,6 +608,9 @@ def cmd_fit(a) -> int:
             "in C_S): start above 0"
         )
     _check_outputs(a)
+    if a.values is not None and a.method != "scan":
+        raise UsageError("--values is the scan's grid of C_S: it needs --method scan")
+    grid = _scan_grid(a)
     if "," in a.data:
         return _fit_joint(a, names)
     pb = likelihood_problem(problem_from_args(a), a)
@@ -600,13 +647,12 @@ def cmd_fit(a) -> int:
     )
     scan = est = None
     if a.method == "scan":
-        import numpy as np
-
         from calibrate.fit import scan_fit
+        from calibrate.uncertainty import history_evaluator
 
-        grid = np.linspace(*BOUNDS["cs"], a.scan)
-        res, scan, est = scan_fit(dataclasses.replace(pb, scene=sc0), grid, refine=a.refine,
-                                  callback=show)  # fmt: skip
+        pb_scan = dataclasses.replace(pb, scene=sc0)
+        res, scan, est = scan_fit(pb_scan, grid, refine=a.refine, callback=show,
+                                  evaluate=history_evaluator(pb_scan, cache=a.cache))  # fmt: skip
     else:
         res = fit(
             dataclasses.replace(pb, scene=sc0),
@@ -639,6 +685,7 @@ def cmd_fit(a) -> int:
         unc, band, scan, horizon_s, spread = _uncertainty_report(
             dataclasses.replace(pb, scene=sc0.with_params(eps=theta_fit["eps"])),
             theta_fit, fit_t0="t0" in names, plot=bool(a.plot), scan=scan, estimate=est,
+            cache=a.cache,
         )  # fmt: skip
     ratios = step_limit_check(pb, sc0.params.replace(cs=theta_fit["cs"], eps=theta_fit["eps"]))
     pinned = at_bounds({k: theta_fit[k] for k in names})
@@ -751,9 +798,9 @@ def _fit_joint(a, names) -> int:
         print(f"scan {problems[k].data.name:>22s}  C_S {c:.4f}  NLL {f:.4f}  best t0 "
               f"{1e3 * s:.2f} ms", flush=True)  # fmt: skip
 
-    grid = np.linspace(*BOUNDS["cs"], a.scan)
+    grid = _scan_grid(a)
     start = time.perf_counter()
-    evs = [history_evaluator(pb) for pb in problems]
+    evs = [history_evaluator(pb, cache=a.cache) for pb in problems]
     scans, joint, est = joint_scan_fit(problems, grid, refine=a.refine, evaluate=evs,
                                        callback=show)  # fmt: skip
     seconds = time.perf_counter() - start
@@ -888,7 +935,9 @@ def likelihood_problem(pb, a):
     return pb
 
 
-def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estimate=None):
+def _uncertainty_report(
+    pb, theta, *, fit_t0: bool, plot: bool, scan=None, estimate=None, cache=None
+):
     """C_S +- sigma and t0 +- sigma at the fit, printed: from the scan fit's estimate
     (uncertainty.scan_estimate) where there is one, else the Laplace approximation at
     the gradient fit's end (uncertainty.uncertainty, three ensemble runs). Then the
@@ -913,7 +962,7 @@ def _uncertainty_report(pb, theta, *, fit_t0: bool, plot: bool, scan=None, estim
         uncertainty,
     )
 
-    ev = history_evaluator(pb)
+    ev = history_evaluator(pb, cache=cache)
     cs, t0 = theta["cs"], theta["t0"]
     if estimate is not None:
         e = estimate

@@ -37,7 +37,9 @@ for one C_S fitted to several experiments, each with its own t0.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
+import os
 from typing import NamedTuple
 
 import jax
@@ -76,12 +78,48 @@ def distinct(values, taken=()) -> np.ndarray:
     return np.asarray(keep, int)
 
 
-def history_evaluator(problem: Problem, log=None):
+def problem_key(problem: Problem) -> str:
+    """16 hex digits that fix the problem's ensemble histories at any one C_S: the
+    jaxsph version, the scene (its Config, initial state, walls, parameters other than
+    C_S, gauges and meta), the members with their jitter and seed, the observables, the
+    front's definition and the run's length. Two problems with one key run the same
+    histories at every C_S (history_evaluator's cache)."""
+    from jaxsph import __version__
+
+    sc, pb = problem.scene, problem
+    h = hashlib.sha256()
+    for x in (__version__, sc.config, sc.gauges, sc.meta, pb.members, pb.jitter, pb.seed,
+              pb.observables, pb.front, pb.front_count, pb.tau_dx, pb.n_blocks):  # fmt: skip
+        h.update(repr(x).encode() + b"\0")
+    for leaf in jax.tree_util.tree_leaves((sc.state, sc.walls, sc.params._replace(cs=0.0))):
+        a = np.asarray(leaf)
+        h.update(repr((a.dtype.str, a.shape)).encode() + a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def _stored(cache: str, key: str) -> dict[float, str]:
+    """C_S -> file of the histories that ``cache`` holds for the problem ``key``."""
+    out = {}
+    for name in os.listdir(cache):
+        head, _, tail = name.partition("_")
+        if head == key and tail.endswith(".npz"):
+            try:
+                out[float(tail[:-4])] = os.path.join(cache, name)
+            except ValueError:  # not a file of ours
+                pass
+    return out
+
+
+def history_evaluator(problem: Problem, log=None, cache: str | None = None):
     """cs -> (t (B+1,), histories (one (M, B+1) array per observable, m)) as numpy: the
     problem's ensemble, compiled once, re-run with a grown neighbour capacity while it
     overflows (loss.Adaptive). The same jittered states at every C_S, so a value asked
     for again (the uncertainty and the realisation spread both read cs and cs +- step)
-    is answered from memory, not run again (within CS_TOL: see ``distinct``)."""
+    is answered from memory, not run again (within CS_TOL: see ``distinct``).
+
+    cache: a folder where each run's histories are written as it finishes
+    (KEY_CS.npz, KEY = problem_key) and read back instead of running again, by this
+    evaluator or a later one: an interrupted fit resumes where it stopped."""
 
     def build(pb):
         states = replicate(pb.scene, members=pb.members, jitter=pb.jitter, seed=pb.seed)
@@ -93,15 +131,31 @@ def history_evaluator(problem: Problem, log=None):
 
     run = Adaptive(build, problem, flags=lambda out: out[2], log=log)
     dtype = problem.scene.dtype
+    key_ = problem_key(problem) if cache else ""
+    if cache:
+        os.makedirs(cache, exist_ok=True)
+    stored = _stored(cache, key_) if cache else {}
 
     done = {}
 
+    def compute(cs):
+        if cs in stored:
+            with np.load(stored[cs]) as z:
+                return z["t"], tuple(z[f"h{i}"] for i in range(int(z["n"])))
+        t, hist, _ = run(jnp.asarray(cs, dtype))
+        t, hist = np.asarray(t), tuple(np.asarray(h) for h in hist)
+        if cache:
+            path = os.path.join(cache, f"{key_}_{cs!r}.npz")
+            with open(path + ".part", "wb") as f:
+                np.savez(f, t=t, n=len(hist), **{f"h{i}": h for i, h in enumerate(hist)})
+            os.replace(path + ".part", path)
+        return t, hist
+
     def evaluate(cs):
         key = abs(float(cs))  # even in C_S
-        key = next((k for k in done if abs(k - key) <= CS_TOL), key)
+        key = next((k for k in (*done, *stored) if abs(k - key) <= CS_TOL), key)
         if key not in done:
-            t, hist, _ = run(jnp.asarray(key, dtype))
-            done[key] = np.asarray(t), tuple(np.asarray(h) for h in hist)
+            done[key] = compute(key)
         return done[key]
 
     return evaluate

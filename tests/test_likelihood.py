@@ -278,6 +278,37 @@ def test_nll_derivative_in_cs_matches_finite_differences():
     assert float(g_fwd["t0"]) == pytest.approx(fd_t, rel=1e-3)
 
 
+def test_a_cached_run_is_read_back_by_a_new_evaluator_of_the_same_problem_only(tmp_path):
+    """history_evaluator(cache=DIR) writes each run as it finishes; a later evaluator
+    of the same problem (built anew) reads it back instead of running: the file's
+    values, changed here, are what it returns, for a C_S within CS_TOL too. The key
+    tells apart the problems whose histories differ."""
+    from calibrate.uncertainty import history_evaluator, problem_key
+
+    pb = _small_problem(members=2, jitter=0.05, seed=0)
+    t, hist = history_evaluator(pb, cache=str(tmp_path))(0.1)
+    files = sorted(tmp_path.iterdir())
+    assert [f.name for f in files] == [f"{problem_key(pb)}_0.1.npz"]
+    with np.load(files[0]) as z:
+        stored = dict(z)
+    stored["h0"] = stored["h0"] + 1.0
+    np.savez(files[0], **stored)
+    again = _small_problem(members=2, jitter=0.05, seed=0)
+    assert problem_key(again) == problem_key(pb)
+    t2, hist2 = history_evaluator(again, cache=str(tmp_path))(0.1 + 1e-12)
+    np.testing.assert_array_equal(t2, t)
+    np.testing.assert_array_equal(hist2[0], hist[0] + 1.0)
+    np.testing.assert_array_equal(hist2[1], hist[1])
+    others = [dataclasses.replace(pb, seed=1), dataclasses.replace(pb, members=3),
+              dataclasses.replace(pb, jitter=0.1), dataclasses.replace(pb, observables=("front",)),
+              dataclasses.replace(pb, scene=pb.scene.with_params(eps=0.3))]  # fmt: skip
+    keys = {problem_key(p) for p in others}
+    assert len(keys) == len(others) and problem_key(pb) not in keys
+    # C_S is not in the key: the scene's own C_S does not change which runs are read.
+    same = dataclasses.replace(pb, scene=pb.scene.with_params(cs=0.3))
+    assert problem_key(same) == problem_key(pb)
+
+
 @pytest.mark.slow
 def test_synthetic_data_carry_the_stated_measurement_noise():
     from calibrate.cli import synthetic_problem
