@@ -645,14 +645,15 @@ def cmd_fit(a) -> int:
         f"{pb.n_blocks * sc.config.rebuild_every} steps of {sc.config.dt:g} s{ens}",
         flush=True,
     )
-    scan = est = None
+    scan = est = ev_scan = None
     if a.method == "scan":
         from calibrate.fit import scan_fit
         from calibrate.uncertainty import history_evaluator
 
         pb_scan = dataclasses.replace(pb, scene=sc0)
+        ev_scan = history_evaluator(pb_scan, cache=a.cache)
         res, scan, est = scan_fit(pb_scan, grid, refine=a.refine, callback=show,
-                                  evaluate=history_evaluator(pb_scan, cache=a.cache))  # fmt: skip
+                                  evaluate=ev_scan)  # fmt: skip
     else:
         res = fit(
             dataclasses.replace(pb, scene=sc0),
@@ -682,10 +683,13 @@ def cmd_fit(a) -> int:
     unc = band = None
     horizon_s = spread = None
     if pb.likelihood and "cs" in names:
+        # The scan's runs share the report's eps, so its evaluator (compiled, and
+        # holding every C_S it ran) answers the report too.
+        same = ev_scan is not None and theta_fit["eps"] == float(sc0.params.eps)
         unc, band, scan, horizon_s, spread = _uncertainty_report(
             dataclasses.replace(pb, scene=sc0.with_params(eps=theta_fit["eps"])),
             theta_fit, fit_t0="t0" in names, plot=bool(a.plot), scan=scan, estimate=est,
-            cache=a.cache,
+            cache=a.cache, evaluate=ev_scan if same else None,
         )  # fmt: skip
     ratios = step_limit_check(pb, sc0.params.replace(cs=theta_fit["cs"], eps=theta_fit["eps"]))
     pinned = at_bounds({k: theta_fit[k] for k in names})
@@ -936,7 +940,7 @@ def likelihood_problem(pb, a):
 
 
 def _uncertainty_report(
-    pb, theta, *, fit_t0: bool, plot: bool, scan=None, estimate=None, cache=None
+    pb, theta, *, fit_t0: bool, plot: bool, scan=None, estimate=None, cache=None, evaluate=None
 ):
     """C_S +- sigma and t0 +- sigma at the fit, printed: from the scan fit's estimate
     (uncertainty.scan_estimate) where there is one, else the Laplace approximation at
@@ -945,6 +949,8 @@ def _uncertainty_report(
     a profile-likelihood scan over C_S (``scan`` where one was made: its interval is
     printed). With an ensemble the sigmas are then widened by how far one more
     realisation moves the fit (uncertainty.realisation_spread, three ensemble runs).
+    evaluate: pb's ensemble evaluator (uncertainty.history_evaluator) to reuse, with
+    the runs it holds; else one is built, writing to ``cache``.
     Returns (Uncertainty, band, scan, horizon, Spread or None)."""
     import numpy as np
 
@@ -962,7 +968,7 @@ def _uncertainty_report(
         uncertainty,
     )
 
-    ev = history_evaluator(pb, cache=cache)
+    ev = history_evaluator(pb, cache=cache) if evaluate is None else evaluate
     cs, t0 = theta["cs"], theta["t0"]
     if estimate is not None:
         e = estimate
@@ -1193,12 +1199,7 @@ def cmd_profile(a) -> int:
 
     if a.param not in FIT_PARAMS:
         raise UsageError(f"--param must be cs, eps or t0, not {a.param!r}")
-    try:
-        values = [float(v) for v in a.values.split(",")]
-    except ValueError:
-        raise UsageError(f"--values must be comma-separated numbers: {a.values!r}") from None
-    if not all(math.isfinite(v) for v in values):
-        raise UsageError(f"--values must be finite numbers: {a.values!r}")
+    values = [float(v) for v in a.values.split(",")]  # finite: checked by _number_list
     if a.param in ("cs", "eps") and min(values) < 0:
         raise UsageError(f"--values of {a.param} must be >= 0, not {min(values):g}")
     if a.best_t0 and a.param == "t0":

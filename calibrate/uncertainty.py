@@ -131,10 +131,11 @@ def history_evaluator(problem: Problem, log=None, cache: str | None = None):
 
     run = Adaptive(build, problem, flags=lambda out: out[2], log=log)
     dtype = problem.scene.dtype
-    key_ = problem_key(problem) if cache else ""
+    key_, stored = "", {}
     if cache:
+        key_ = problem_key(problem)
         os.makedirs(cache, exist_ok=True)
-    stored = _stored(cache, key_) if cache else {}
+        stored = _stored(cache, key_)
 
     done = {}
 
