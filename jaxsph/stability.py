@@ -17,13 +17,24 @@ Each case runs the forward driver (jaxsph.driver.simulate) with a frame every
 Every case is a row of a JSON file, rewritten after each case, and of a Markdown
 table; an interrupted matrix keeps the rows it finished. Rows that raise
 SimulationError are rows too (their ``error`` says where the run stopped).
+
+With ``--runs DIR`` each case also writes its frames into its own HDF5 file in DIR
+(case_path: a name that says the case, and a hash of all of it) as it runs, and the
+row is computed from that file. Run the same command again after an interrupt, even
+a SIGKILL, and each case goes on from the last complete frame of its file
+(io.Writer.resume) or, if its file is complete, only reads it: the frames, and so
+the row, are those of an uninterrupted run. Its ``wall_s`` adds up the parts (each
+to its last frame), ``parts`` counts them. A settled still tank settles again on
+each part before it reads its state from the file.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
+import os
 import sys
 import time
 
@@ -132,8 +143,69 @@ def outside(meta, frame, tol: float, obstacles=()) -> int:
     return int(out.sum())
 
 
-def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
-    """Run one case and return its row (the case's keys plus the measured figures)."""
+def case_path(runs: str, case: dict, *, frame_every: float) -> str:
+    """The HDF5 file of ``case`` (run with a frame every ``frame_every`` s) in the
+    folder ``runs``: kind, dimension, nx, model and precision, then the first 12 hex
+    digits of a sha256 of the whole case, so two cases never share a file."""
+    text = json.dumps(dict(case, frame_every=frame_every), sort_keys=True, default=str)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    name = (f"{case['kind']}_{case['dim']}d_nx{case['nx']}_{case['model']}_"
+            f"{case['precision']}_{digest}.h5")  # fmt: skip
+    return os.path.join(runs, name)
+
+
+class _TimedWriter:
+    """An io.Writer that also stores, after each frame, the wall time the case has
+    taken so far over all its parts (attribute ``matrix_wall_s``), so that a killed
+    part's time up to its last frame survives in the file."""
+
+    def __init__(self, writer, before: float):
+        self.writer, self.before, self.start = writer, before, time.perf_counter()
+
+    def elapsed(self) -> float:
+        return self.before + time.perf_counter() - self.start
+
+    def add_front(self, *args, **kw) -> None:
+        self.writer.add_front(*args, **kw)
+
+    def add_frame(self, *args, **kw) -> None:
+        self.writer.add_frame(*args, **kw)
+        self.writer.set_attrs(matrix_wall_s=self.elapsed())
+
+
+def _open_run(path: str, scene, case: dict):
+    """(writer, restart or None, wall time and parts before this one) for the case's
+    file: resumed where it exists, else created with the case in its attributes."""
+    from jaxsph import io
+
+    if os.path.exists(path):
+        writer, start = io.Writer.resume(path, scene=scene)
+        attrs = writer.f.attrs
+        before = float(attrs.get("matrix_wall_s", 0.0)), int(attrs.get("matrix_parts", 0))
+    else:
+        attrs = io.scene_attrs(scene)
+        attrs.update(t_end=case["t_end"], matrix_case=json.dumps(case, sort_keys=True,
+                                                                 default=str))  # fmt: skip
+        writer, start, before = io.Writer(path, scene=scene, attrs=attrs), None, (0.0, 0)
+    writer.set_attrs(matrix_parts=before[1] + 1)
+    return writer, start, before
+
+
+def _frames_from(path: str) -> list[dict]:
+    """The fluid's frames of a run's file, as simulate(keep_frames=True) keeps them."""
+    from jaxsph import io
+
+    run = io.read(path)
+    fluid = run.kind == 0
+    return [dict(t=float(run.t[i]), position=run.position[i, fluid],
+                 velocity=run.velocity[i, fluid], density=run.density[i, fluid])
+            for i in range(run.n_frames)]  # fmt: skip
+
+
+def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None = None) -> dict:
+    """Run one case and return its row (the case's keys plus the measured figures).
+    runs: a folder where the case's frames are written as it runs, and from which an
+    interrupted case resumes (module docstring)."""
     base.enable_precision(case["precision"])
     from jaxsph.driver import SimulationError, simulate
     from jaxsph.packing import SettleError
@@ -150,14 +222,31 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None) -> dict:
     if "settled" in m:
         row["settled"] = m["settled"]
     t0 = time.perf_counter()
+    writer = start = None
+    if runs is not None:
+        path = case_path(runs, case, frame_every=frame_every)
+        try:
+            writer, start, (before, parts) = _open_run(path, sc, case)
+        except ValueError as e:  # a file of another run under the case's name
+            return dict(row, error=f"cannot resume {path}: {e}", passed=False, wall_s=0.0)
+        writer = _TimedWriter(writer, before)
+        row.update(run_file=os.path.basename(path), parts=parts + 1)
     try:
-        res = simulate(sc, t_end=case["t_end"], save_every=frame_every, keep_frames=True,
-                       log=log)  # fmt: skip
+        res = simulate(sc, t_end=case["t_end"], save_every=frame_every, writer=writer,
+                       keep_frames=runs is None, log=log, start=start)  # fmt: skip
         frames, row["error"] = res.frames, None
         row.update(steps=res.n_steps, reruns=res.reruns, dt_ratios=res.dt_ratios.tolist())
     except SimulationError as e:
         frames, row["error"] = [], str(e)
-    row["wall_s"] = time.perf_counter() - t0
+    finally:
+        if writer is not None:
+            row["wall_s"] = writer.elapsed()
+            writer.writer.set_attrs(matrix_wall_s=row["wall_s"])
+            writer.writer.close()
+    if runs is None:
+        row["wall_s"] = time.perf_counter() - t0
+    elif row["error"] is None:
+        frames = _frames_from(path)
     if not frames:
         row["passed"] = False
         return row
@@ -312,6 +401,10 @@ def main(argv=None) -> int:
     p.add_argument("--params", default=None, help='Params overrides as JSON, e.g. {"alpha": 0.03}')
     p.add_argument("--json", default="stability.json", help="rows, rewritten after each case")
     p.add_argument("--markdown", default=None, help="the Markdown table, rewritten likewise")
+    p.add_argument("--runs", default=None, metavar="DIR",
+                   help="write each case's frames into its own HDF5 file in this folder as "
+                   "it runs; run the command again and an interrupted case goes on from "
+                   "its last complete frame")  # fmt: skip
     a = p.parse_args(argv)
     try:
         nx = tuple(int(v) for v in a.nx.split(","))
@@ -337,6 +430,19 @@ def main(argv=None) -> int:
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
         return 2
+    if a.runs is not None:
+        if os.path.exists(a.runs) and not os.path.isdir(a.runs):
+            print(f"stability: --runs {a.runs} is a file; give a folder", file=sys.stderr)
+            return 2
+        parent = os.path.dirname(os.path.abspath(a.runs))
+        if not os.path.isdir(a.runs) and not os.path.isdir(parent):
+            print(f"stability: --runs {a.runs}: its folder {parent} does not exist",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        os.makedirs(a.runs, exist_ok=True)
+        if not os.access(a.runs, os.W_OK):
+            print(f"stability: --runs {a.runs}: the folder is not writable", file=sys.stderr)
+            return 2
     still = {"obstacles": BOX} if a.box else {}
     if a.box and any(n % 10 for n in nx):
         print(f"stability: --box needs each --nx a multiple of 10, not {a.nx}", file=sys.stderr)
@@ -361,7 +467,7 @@ def main(argv=None) -> int:
     rows = []
     for case in todo:
         print(f"== {case}", flush=True)
-        row = run_case(case, frame_every=a.frame_every,
+        row = run_case(case, frame_every=a.frame_every, runs=a.runs,
                        log=lambda s: print("  " + s, flush=True))  # fmt: skip
         rows.append(row)
         print(markdown([row]).splitlines()[-1], flush=True)

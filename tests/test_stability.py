@@ -7,6 +7,8 @@ under the hydrostatic load it rearranges into particle-scale motion (docs/stabil
 default, does not stay at rest. The full matrix is ``python -m jaxsph.stability``.
 """
 
+import os
+
 import numpy as np
 import pytest
 
@@ -114,3 +116,54 @@ def test_a_start_that_does_not_settle_is_a_failed_row_and_a_run_exit_3(monkeypat
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == EXIT_FAILED and len(err) == 1 and err[0].startswith("jaxsph: settle:")
     assert not out.exists()
+
+
+#: A short float64 dam break (the matrix's dam case at nx = 6), a frame every 0.02 s.
+SHORT_DAM = dict(kind="dam", dim=2, nx=6, model="les", precision="float64", t_end=0.2,
+                 scene={"dt": 2e-4})  # fmt: skip
+FIGURES = ("t", "vmax_over_sqrt_gH0", "energy_J", "energy_largest_rise_J", "energy_drop_J",
+           "kinetic_end_over_peak", "volume_end", "outside_max", "steps", "passed")  # fmt: skip
+
+
+def test_a_case_cut_short_resumes_from_its_file_to_the_uninterrupted_row(tmp_path):
+    """--runs: the row computed from the case's file equals the row of the run kept in
+    memory; a file cut back to its fifth frame (what a kill leaves) is resumed by the
+    same call to the same row within 1e-12, and a complete file is only read."""
+    import h5py
+
+    from jaxsph.stability import case_path
+
+    ref = run_case(SHORT_DAM, frame_every=0.02)
+    assert ref["error"] is None and len(ref["t"]) == 11
+    first = run_case(SHORT_DAM, frame_every=0.02, runs=str(tmp_path))
+    assert {k: first[k] for k in FIGURES} == {k: ref[k] for k in FIGURES}
+    path = case_path(str(tmp_path), SHORT_DAM, frame_every=0.02)
+    assert first["run_file"] == os.path.basename(path) and first["parts"] == 1
+    with h5py.File(path, "r+") as f:
+        f["frames/t"].resize(5, axis=0)
+    again = run_case(SHORT_DAM, frame_every=0.02, runs=str(tmp_path))
+    assert again["parts"] == 2 and again["t"] == ref["t"]
+    np.testing.assert_allclose(again["vmax_over_sqrt_gH0"], ref["vmax_over_sqrt_gH0"],
+                               rtol=1e-12, atol=0)  # fmt: skip
+    for k in ("kinetic", "potential", "elastic"):
+        np.testing.assert_allclose(again["energy_J"][k], ref["energy_J"][k], rtol=1e-12)
+    assert again["steps"] == ref["steps"] and again["passed"] == ref["passed"]
+    with h5py.File(path, "r") as f:
+        assert len(f["frames/t"]) == 11 and f.attrs["matrix_parts"] == 2
+    read = run_case(SHORT_DAM, frame_every=0.02, runs=str(tmp_path))
+    assert read["parts"] == 3 and read["t"] == ref["t"] and read["steps"] == ref["steps"]
+    other = run_case(SHORT_DAM, frame_every=0.04, runs=str(tmp_path))
+    assert other["run_file"] != first["run_file"]  # another frame interval: another file
+
+
+def test_the_matrix_refuses_a_runs_folder_that_is_a_file(tmp_path, capsys):
+    from jaxsph.stability import main
+
+    bad = tmp_path / "runs"
+    bad.write_text("")
+    assert main(["--kinds", "dam", "--no-3d", "--runs", str(bad), "--json",
+                 str(tmp_path / "s.json")]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"stability: --runs {bad} is a file; give a folder"]
+    assert main(["--kinds", "dam", "--no-3d", "--runs", str(tmp_path / "no" / "runs")]) == 2
+    assert "does not exist" in capsys.readouterr().err
