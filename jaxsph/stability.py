@@ -61,17 +61,18 @@ PRECISIONS = ("float32", "float64")  # the default; --precisions takes any of ba
 
 def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
           t_end: float = 10.0, scene: dict | None = None, settle_seeds: tuple = (),
-          dam_models=("les",), still_scene: dict | None = None) -> list[dict]:  # fmt: skip
+          dam_models=("les",), still_scene: dict | None = None,
+          dim2=True) -> list[dict]:  # fmt: skip
     """The matrix: still tanks (2D at each nx, and the 3D slab) for the given models,
     then the dam breaks (2D nx = 20 and the 3D slab) for dam_models, in each
-    precision. scene: extra scene arguments of every case (stabilise,
-    physics_overrides, params, dt); still_scene: those of the still tanks only (the
-    obstacles of --box). settle_seeds: each still tank starts settled (jaxsph.packing),
-    once per seed."""
+    precision; dim2 / dim3 False leave out the 2D cases / the 3D slab's. scene: extra
+    scene arguments of every case (stabilise, physics_overrides, params, dt);
+    still_scene: those of the still tanks only (the obstacles of --box). settle_seeds:
+    each still tank starts settled (jaxsph.packing), once per seed."""
     out = []
     for prec in precisions:
         for model in models:
-            for n in nx:
+            for n in nx if dim2 else ():
                 out.append(dict(kind="still", dim=2, nx=n, model=model, precision=prec,
                                 t_end=t_end))  # fmt: skip
             if dim3:
@@ -79,7 +80,7 @@ def cases(*, nx=(10, 20, 40), dim3=True, models=MODELS, precisions=PRECISIONS,
                                 t_end=t_end))  # fmt: skip
     for prec in precisions:
         for model in dam_models:
-            for dim in (2, 3) if dim3 else (2,):
+            for dim in (2,) * dim2 + (3,) * dim3:
                 out.append(dict(kind="dam", dim=dim, nx=20, model=model, precision=prec,
                                 t_end=t_end))  # fmt: skip
     if scene or still_scene:
@@ -382,6 +383,8 @@ def main(argv=None) -> int:
                    help="precisions: a comma list from float32, float64, mixed")  # fmt: skip
     p.add_argument("--kinds", default="still,dam", help="which cases: still, dam")
     p.add_argument("--no-3d", action="store_true", help="leave out the 3D slab")
+    p.add_argument("--no-2d", action="store_true",
+                   help="leave out the 2D cases: the 3D slab's only")  # fmt: skip
     p.add_argument("--linear", action="store_true",
                    help="instead of running, the fastest-growing linear mode of each 2D still "
                    "tank at rest (jaxsph.modes; float64; --nx up to 24; --stabilise, "
@@ -460,9 +463,12 @@ def main(argv=None) -> int:
         scene.update(still)
         _write(a, linear_rows(nx=nx, models=models, scene=scene), linear_markdown)
         return 0
-    todo = [c for c in cases(nx=nx, dim3=not a.no_3d, models=models, precisions=precisions,
-                             t_end=a.t_end, scene=scene, settle_seeds=seeds,
-                             dam_models=dam_models, still_scene=still)
+    if a.no_2d and a.no_3d:
+        print("stability: --no-2d and --no-3d leave no case", file=sys.stderr)
+        return 2
+    todo = [c for c in cases(nx=nx, dim2=not a.no_2d, dim3=not a.no_3d, models=models,
+                             precisions=precisions, t_end=a.t_end, scene=scene,
+                             settle_seeds=seeds, dam_models=dam_models, still_scene=still)
             if c["kind"] in kinds]  # fmt: skip
     rows = []
     for case in todo:

@@ -156,7 +156,7 @@ def test_a_case_cut_short_resumes_from_its_file_to_the_uninterrupted_row(tmp_pat
     assert other["run_file"] != first["run_file"]  # another frame interval: another file
 
 
-def test_the_matrix_refuses_a_runs_folder_that_is_a_file(tmp_path, capsys):
+def test_the_matrix_refuses_a_runs_folder_that_is_a_file_and_an_empty_matrix(tmp_path, capsys):
     from jaxsph.stability import main
 
     bad = tmp_path / "runs"
@@ -167,3 +167,5 @@ def test_the_matrix_refuses_a_runs_folder_that_is_a_file(tmp_path, capsys):
     assert err == [f"stability: --runs {bad} is a file; give a folder"]
     assert main(["--kinds", "dam", "--no-3d", "--runs", str(tmp_path / "no" / "runs")]) == 2
     assert "does not exist" in capsys.readouterr().err
+    assert main(["--no-2d", "--no-3d"]) == 2
+    assert capsys.readouterr().err.strip() == "stability: --no-2d and --no-3d leave no case"
