@@ -27,6 +27,7 @@ from jaxsph.cli import (
     add_model_args,
     add_version,
     check_dt,
+    check_folder,
     check_output,
     check_plot,
     dt_help,
@@ -501,14 +502,7 @@ def _check_outputs(a) -> None:
     --cache folder cannot be made or written."""
     check_output(a.json, option="--json")
     check_plot(getattr(a, "plot", None))
-    cache = getattr(a, "cache", None)
-    if cache is not None:
-        if os.path.exists(cache) and not os.path.isdir(cache):
-            raise UsageError(f"--cache {cache} is a file; give a folder")
-        if not os.path.isdir(cache):
-            check_output(cache, option="--cache")
-        elif not os.access(cache, os.W_OK):
-            raise UsageError(f"--cache {cache}: the folder is not writable")
+    check_folder(getattr(a, "cache", None), option="--cache")
 
 
 def _scan_grid(a):

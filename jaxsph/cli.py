@@ -132,6 +132,20 @@ def check_output(path: str | None, *, option: str, suffixes: tuple[str, ...] = (
         raise UsageError(f"{option} {path}: the folder {folder} is not writable")
 
 
+def check_folder(path: str | None, *, option: str) -> None:
+    """UsageError naming ``option`` unless ``path`` (None: no folder) is a writable
+    folder, or a folder that can be made: not a file, and its parent exists and is
+    writable. Checked before a run, so a bad folder costs no work."""
+    if path is None:
+        return
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"{option} {path} is a file; give a folder")
+    if not os.path.isdir(path):
+        check_output(path, option=option)
+    elif not os.access(path, os.W_OK):
+        raise UsageError(f"{option} {path}: the folder is not writable")
+
+
 def check_plot(path: str | None, *, option: str = "--plot") -> None:
     """check_output for a figure: an ending that matplotlib can write (png, pdf, svg ...)."""
     if path is None:

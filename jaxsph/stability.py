@@ -40,6 +40,7 @@ import time
 
 import numpy as np
 
+from jaxsph.cli import UsageError, check_folder
 from jaxsph.scenes import base
 
 #: The still-tank bars (docs/stability.md).
@@ -179,14 +180,17 @@ def _open_run(path: str, scene, case: dict):
     file: resumed where it exists, else created with the case in its attributes."""
     from jaxsph import io
 
+    text = json.dumps(case, sort_keys=True, default=str)
     if os.path.exists(path):
         writer, start = io.Writer.resume(path, scene=scene)
         attrs = writer.f.attrs
+        if attrs.get("matrix_case") != text:
+            writer.close()
+            raise ValueError("the file holds another case, or a run not made by this matrix")
         before = float(attrs.get("matrix_wall_s", 0.0)), int(attrs.get("matrix_parts", 0))
     else:
         attrs = io.scene_attrs(scene)
-        attrs.update(t_end=case["t_end"], matrix_case=json.dumps(case, sort_keys=True,
-                                                                 default=str))  # fmt: skip
+        attrs.update(t_end=case["t_end"], matrix_case=text)
         writer, start, before = io.Writer(path, scene=scene, attrs=attrs), None, (0.0, 0)
     writer.set_attrs(matrix_parts=before[1] + 1)
     return writer, start, before
@@ -240,13 +244,11 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
     except SimulationError as e:
         frames, row["error"] = [], str(e)
     finally:
+        row["wall_s"] = time.perf_counter() - t0 if writer is None else writer.elapsed()
         if writer is not None:
-            row["wall_s"] = writer.elapsed()
             writer.writer.set_attrs(matrix_wall_s=row["wall_s"])
             writer.writer.close()
-    if runs is None:
-        row["wall_s"] = time.perf_counter() - t0
-    elif row["error"] is None:
+    if runs is not None and row["error"] is None:
         frames = _frames_from(path)
     if not frames:
         row["passed"] = False
@@ -433,19 +435,13 @@ def main(argv=None) -> int:
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
         return 2
+    try:
+        check_folder(a.runs, option="--runs")
+    except UsageError as e:
+        print(f"stability: {e}", file=sys.stderr)
+        return 2
     if a.runs is not None:
-        if os.path.exists(a.runs) and not os.path.isdir(a.runs):
-            print(f"stability: --runs {a.runs} is a file; give a folder", file=sys.stderr)
-            return 2
-        parent = os.path.dirname(os.path.abspath(a.runs))
-        if not os.path.isdir(a.runs) and not os.path.isdir(parent):
-            print(f"stability: --runs {a.runs}: its folder {parent} does not exist",
-                  file=sys.stderr)  # fmt: skip
-            return 2
         os.makedirs(a.runs, exist_ok=True)
-        if not os.access(a.runs, os.W_OK):
-            print(f"stability: --runs {a.runs}: the folder is not writable", file=sys.stderr)
-            return 2
     still = {"obstacles": BOX} if a.box else {}
     if a.box and any(n % 10 for n in nx):
         print(f"stability: --box needs each --nx a multiple of 10, not {a.nx}", file=sys.stderr)

@@ -7,6 +7,7 @@ under the hydrostatic load it rearranges into particle-scale motion (docs/stabil
 default, does not stay at rest. The full matrix is ``python -m jaxsph.stability``.
 """
 
+import json
 import os
 
 import numpy as np
@@ -154,6 +155,10 @@ def test_a_case_cut_short_resumes_from_its_file_to_the_uninterrupted_row(tmp_pat
     assert read["parts"] == 3 and read["t"] == ref["t"] and read["steps"] == ref["steps"]
     other = run_case(SHORT_DAM, frame_every=0.04, runs=str(tmp_path))
     assert other["run_file"] != first["run_file"]  # another frame interval: another file
+    with h5py.File(path, "r+") as f:  # a file of another case under this case's name
+        f.attrs["matrix_case"] = json.dumps(dict(SHORT_DAM, nx=8), sort_keys=True)
+    refused = run_case(SHORT_DAM, frame_every=0.02, runs=str(tmp_path))
+    assert refused["passed"] is False and "holds another case" in refused["error"]
 
 
 def test_the_matrix_refuses_a_runs_folder_that_is_a_file_and_an_empty_matrix(tmp_path, capsys):
