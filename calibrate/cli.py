@@ -677,13 +677,12 @@ def cmd_fit(a) -> int:
     unc = band = None
     horizon_s = spread = None
     if pb.likelihood and "cs" in names:
-        # The scan's runs share the report's eps, so its evaluator (compiled, and
-        # holding every C_S it ran) answers the report too.
-        same = ev_scan is not None and theta_fit["eps"] == float(sc0.params.eps)
+        # A scan fits cs (and t0) only, so its runs share the report's eps and its
+        # evaluator (compiled, and holding every C_S it ran) answers the report too.
         unc, band, scan, horizon_s, spread = _uncertainty_report(
             dataclasses.replace(pb, scene=sc0.with_params(eps=theta_fit["eps"])),
             theta_fit, fit_t0="t0" in names, plot=bool(a.plot), scan=scan, estimate=est,
-            cache=a.cache, evaluate=ev_scan if same else None,
+            cache=a.cache, evaluate=ev_scan,
         )  # fmt: skip
     ratios = step_limit_check(pb, sc0.params.replace(cs=theta_fit["cs"], eps=theta_fit["eps"]))
     pinned = at_bounds({k: theta_fit[k] for k in names})
