@@ -17,7 +17,6 @@ Run ``python -m calibrate.snr --help``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
@@ -98,22 +97,36 @@ def snr(estimates) -> float:
 
 
 def main(argv=None) -> int:
+    from calibrate.cli import _observables
     from calibrate.data import NAMES, load
+    from jaxsph.cli import UsageError, _count, _nonneg, _Parser, _positive
     from jaxsph.scenes import dam_break
 
-    p = argparse.ArgumentParser(prog="python -m calibrate.snr", description=__doc__.split("\n")[0])
-    p.add_argument("--data", default="koshizuka-oka-1996", choices=NAMES)
-    p.add_argument("--observables", default="front")
-    p.add_argument("--nx", type=int, default=10)
-    p.add_argument("--dt", type=float, default=None)
-    p.add_argument("--cs", type=float, default=0.13)
-    p.add_argument("--members", type=int, default=8)
-    p.add_argument("--jitter", type=float, default=0.05)
-    p.add_argument("--seeds", type=int, default=8, help="independent ensembles")
-    p.add_argument("--estimators", default=",".join(ESTIMATORS))
-    p.add_argument("--t-max", type=float, default=None, help="window of ad-window (s)")
-    p.add_argument("--smooth", type=float, default=0.02, help="S of the central estimator")
-    a = p.parse_args(argv)
+    p = _Parser(prog="python -m calibrate.snr", description=__doc__.split("\n")[0])
+    p.add_argument("--data", default="koshizuka-oka-1996", choices=NAMES, help="the dataset")
+    p.add_argument("--observables", default="front", help="a comma list from front, height")
+    p.add_argument("--nx", type=_count("--nx", minimum=2), default=10,
+                   help="particles across the column")  # fmt: skip
+    p.add_argument("--dt", type=_positive("--dt"), default=None,
+                   help="time step (s; default: the scene's)")  # fmt: skip
+    p.add_argument("--cs", type=_nonneg("--cs"), default=0.13, help="where to differentiate")
+    p.add_argument("--members", type=_count("--members", minimum=1), default=8,
+                   help="members of each ensemble")  # fmt: skip
+    p.add_argument("--jitter", type=_nonneg("--jitter"), default=0.05,
+                   help="the members' initial displacement (dx)")  # fmt: skip
+    p.add_argument("--seeds", type=_count("--seeds", minimum=2), default=8,
+                   help="independent ensembles")  # fmt: skip
+    p.add_argument("--estimators", default=",".join(ESTIMATORS),
+                   help="a comma list from " + ", ".join(ESTIMATORS))  # fmt: skip
+    p.add_argument("--t-max", type=_positive("--t-max"), default=None,
+                   help="the data window of ad-window (s; ad-window needs it)")  # fmt: skip
+    p.add_argument("--smooth", type=_positive("--smooth"), default=0.02,
+                   help="S of the central estimator")  # fmt: skip
+    try:
+        a = p.parse_args(argv)
+    except UsageError as e:
+        print(f"calibrate.snr: error: {e}", file=sys.stderr)
+        return 2
     if argv is None:  # the command line: the members split over the cores
         from jaxsph.cli import use_every_core
 
@@ -121,16 +134,19 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     est = [e.strip() for e in a.estimators.split(",") if e.strip()]
     bad = [e for e in est if e not in ESTIMATORS]
-    if bad or a.seeds < 2 or a.members < 1 or a.nx < 2:
-        print(f"calibrate.snr: error: bad estimator {bad} or seeds < 2, members < 1, nx < 2",
-              file=sys.stderr)  # fmt: skip
+    if bad:
+        print(f"calibrate.snr: error: --estimators: not among {ESTIMATORS}: {bad}", file=sys.stderr)
         return 2
     if "ad-window" in est and a.t_max is None:
         print("calibrate.snr: error: ad-window needs --t-max", file=sys.stderr)
         return 2
     d = load(a.data)
+    try:
+        obs = _observables(a, d)
+    except UsageError as e:
+        print(f"calibrate.snr: error: {e}", file=sys.stderr)
+        return 2
     sc = dam_break(nx=a.nx, dt=a.dt, precision="float64", column_width=d.L)
-    obs = tuple(s.strip() for s in a.observables.split(","))
     pb = Problem(scene=sc, data=d, likelihood=True, observables=obs, members=a.members,
                  jitter=a.jitter)  # fmt: skip
     print(f"d NLL / d C_S at C_S = {a.cs}: {a.data}, nx {a.nx}, {a.members} members, "

@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from jaxsph.cli import UsageError, check_folder
+from jaxsph.cli import HelpFormatter, UsageError, check_folder
 from jaxsph.scenes import base
 
 #: The still-tank bars (docs/stability.md).
@@ -374,7 +374,7 @@ def linear_markdown(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m jaxsph.stability",
+    p = argparse.ArgumentParser(prog="python -m jaxsph.stability", formatter_class=HelpFormatter,
                                 description="Run the hard-case stability matrix.")  # fmt: skip
     p.add_argument("--nx", default="10,20,40", help="2D resolutions of the still tanks")
     p.add_argument("--models", default=",".join(MODELS), help="models of the still tanks")

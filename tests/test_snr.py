@@ -22,6 +22,8 @@ def test_snr_is_the_mean_over_its_standard_error():
     assert snr([1.0, 3.0]) == pytest.approx(2.0 / (math.sqrt(2) / math.sqrt(2)))
     assert main(["--estimators", "ad,magic"]) == 2
     assert main(["--estimators", "ad-window"]) == 2  # needs --t-max
+    assert main(["--cs", "nan"]) == 2
+    assert main(["--estimators", "central", "--observables", "height"]) == 2  # K&O has none
 
 
 @pytest.mark.slow
