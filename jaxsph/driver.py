@@ -160,11 +160,15 @@ def _divisor(n: int, at_most: int) -> int:
 
 def outside_tank(meta: dict, position, *, tol: float) -> np.ndarray:
     """(N,) bool: the particles farther than ``tol`` (m) beyond a face of the tank that
-    ``meta`` describes (x in [0, tank_length], y >= 0, and z in [0, tank_width] in 3D)."""
-    x = np.asarray(position, float)
-    out = (x[:, 0] < -tol) | (x[:, 0] > meta["tank_length"] + tol) | (x[:, 1] < -tol)
+    ``meta`` describes (x in [0, tank_length], y >= 0, and z in [0, tank_width] in 3D).
+    A face is placed where the positions' own precision puts it: a float32 particle at
+    float32(tank_width) lies on the face, although that number exceeds the width."""
+    x = np.asarray(position)
+    kind = x.dtype.type if np.issubdtype(x.dtype, np.floating) else np.float64
+    x = x.astype(float)
+    out = (x[:, 0] < -tol) | (x[:, 0] > float(kind(meta["tank_length"])) + tol) | (x[:, 1] < -tol)
     if x.shape[1] == 3:
-        out |= (x[:, 2] < -tol) | (x[:, 2] > meta["tank_width"] + tol)
+        out |= (x[:, 2] < -tol) | (x[:, 2] > float(kind(meta["tank_width"])) + tol)
     return out
 
 

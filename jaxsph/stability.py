@@ -138,7 +138,7 @@ def outside(meta, frame, tol: float, obstacles=()) -> int:
     one of the obstacles ((lo, hi) boxes, Config.obstacles) by more than tol."""
     from jaxsph.driver import outside_tank
 
-    x = np.asarray(frame["position"], float)
+    x = np.asarray(frame["position"])  # its own precision places the faces
     out = outside_tank(meta, x, tol=tol)
     for lo, hi in obstacles:
         out |= np.all((x > np.asarray(lo) + tol) & (x < np.asarray(hi) - tol), axis=1)

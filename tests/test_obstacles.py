@@ -122,6 +122,24 @@ def test_a_particle_inside_the_box_counts_as_outside():
     assert outside(sc.meta, frame, 0.0) == 0  # the tank alone does not see it
 
 
+def test_a_float32_particle_on_a_side_wall_is_inside_and_one_step_beyond_is_not():
+    from jaxsph.scenes import dam_break
+    from jaxsph.stability import outside
+
+    sc = dam_break(dim=3, nx=20, precision="float32")  # the slab: 0.0292 m wide
+    x = np.asarray(sc.state.position, np.float32).copy()
+    frame = {"position": x}
+    assert outside(sc.meta, frame, 0.0) == 0
+    wall = np.float32(sc.meta["tank_width"])  # a float32 run's particle can sit exactly here
+    assert float(wall) > sc.meta["tank_width"]
+    x[0, 2] = wall
+    assert outside(sc.meta, frame, 0.0) == 0
+    x[0, 2] = np.nextafter(wall, np.float32(1.0))
+    assert outside(sc.meta, frame, 0.0) == 1
+    x[0, 2] = -np.float32(1e-9)
+    assert outside(sc.meta, frame, 0.0) == 1
+
+
 @pytest.mark.slow
 def test_settled_water_around_a_box_stays_at_rest_for_10_s_in_xsph():
     """The settled tank with the box, float64, for 10 s of the paper's `xsph` equations,
