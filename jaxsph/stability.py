@@ -246,7 +246,13 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
     finally:
         row["wall_s"] = time.perf_counter() - t0 if writer is None else writer.elapsed()
         if writer is not None:
-            writer.writer.set_attrs(matrix_wall_s=row["wall_s"])
+            if start is not None and row.get("steps") == start.step:  # complete: only read
+                row.update(wall_s=writer.before, parts=parts)
+                writer.writer.set_attrs(matrix_parts=parts)
+            reruns = int(writer.writer.f.attrs.get("matrix_reruns", 0)) + row.get("reruns", 0)
+            if "reruns" in row:
+                row["reruns"] = reruns
+            writer.writer.set_attrs(matrix_wall_s=row["wall_s"], matrix_reruns=reruns)
             writer.writer.close()
     if runs is not None and row["error"] is None:
         frames = _frames_from(path)

@@ -151,8 +151,9 @@ def test_a_case_cut_short_resumes_from_its_file_to_the_uninterrupted_row(tmp_pat
     assert again["steps"] == ref["steps"] and again["passed"] == ref["passed"]
     with h5py.File(path, "r") as f:
         assert len(f["frames/t"]) == 11 and f.attrs["matrix_parts"] == 2
-    read = run_case(SHORT_DAM, frame_every=0.02, runs=str(tmp_path))
-    assert read["parts"] == 3 and read["t"] == ref["t"] and read["steps"] == ref["steps"]
+    read = run_case(SHORT_DAM, frame_every=0.02, runs=str(tmp_path))  # adds no part
+    assert read["parts"] == 2 and read["t"] == ref["t"] and read["steps"] == ref["steps"]
+    assert read["wall_s"] == again["wall_s"] and read["reruns"] == again["reruns"]
     other = run_case(SHORT_DAM, frame_every=0.04, runs=str(tmp_path))
     assert other["run_file"] != first["run_file"]  # another frame interval: another file
     with h5py.File(path, "r+") as f:  # a file of another case under this case's name
