@@ -158,17 +158,25 @@ def _divisor(n: int, at_most: int) -> int:
     return max(r for r in range(1, at_most + 1) if n % r == 0)
 
 
+def as_stored(position, value) -> np.ndarray:
+    """``value`` (a face's coordinate, or several) rounded to the precision ``position``
+    is stored in, as float64: a float32 particle on a face at float32(value) is on it,
+    although that number may exceed value."""
+    kind = position.dtype if np.issubdtype(position.dtype, np.floating) else np.float64
+    return np.asarray(value, kind).astype(float)
+
+
 def outside_tank(meta: dict, position, *, tol: float) -> np.ndarray:
     """(N,) bool: the particles farther than ``tol`` (m) beyond a face of the tank that
-    ``meta`` describes (x in [0, tank_length], y >= 0, and z in [0, tank_width] in 3D).
-    A face is placed where the positions' own precision puts it: a float32 particle at
-    float32(tank_width) lies on the face, although that number exceeds the width."""
+    ``meta`` describes (x in [0, tank_length], y >= 0, and z in [0, tank_width] in 3D),
+    each face placed in the positions' own precision (as_stored)."""
     x = np.asarray(position)
-    kind = x.dtype.type if np.issubdtype(x.dtype, np.floating) else np.float64
+    length = as_stored(x, meta["tank_length"])
+    width = as_stored(x, meta["tank_width"]) if x.shape[1] == 3 else None
     x = x.astype(float)
-    out = (x[:, 0] < -tol) | (x[:, 0] > float(kind(meta["tank_length"])) + tol) | (x[:, 1] < -tol)
-    if x.shape[1] == 3:
-        out |= (x[:, 2] < -tol) | (x[:, 2] > float(kind(meta["tank_width"])) + tol)
+    out = (x[:, 0] < -tol) | (x[:, 0] > length + tol) | (x[:, 1] < -tol)
+    if width is not None:
+        out |= (x[:, 2] < -tol) | (x[:, 2] > width + tol)
     return out
 
 

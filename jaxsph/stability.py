@@ -136,12 +136,13 @@ def flat_ratio(config, meta, frame) -> float:
 def outside(meta, frame, tol: float, obstacles=()) -> int:
     """Particles outside the tank (beyond tol of a face; driver.outside_tank) or inside
     one of the obstacles ((lo, hi) boxes, Config.obstacles) by more than tol."""
-    from jaxsph.driver import outside_tank
+    from jaxsph.driver import as_stored, outside_tank
 
     x = np.asarray(frame["position"])  # its own precision places the faces
     out = outside_tank(meta, x, tol=tol)
     for lo, hi in obstacles:
-        out |= np.all((x > np.asarray(lo) + tol) & (x < np.asarray(hi) - tol), axis=1)
+        lo, hi = as_stored(x, lo), as_stored(x, hi)
+        out |= np.all((x > lo + tol) & (x < hi - tol), axis=1)
     return int(out.sum())
 
 

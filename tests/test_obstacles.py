@@ -120,6 +120,12 @@ def test_a_particle_inside_the_box_counts_as_outside():
     x[0] = (0.14, 0.03)  # inside the box [0.1168, 0.1752] x [0, 0.073]
     assert outside(sc.meta, frame, 0.0, sc.config.obstacles) == 1
     assert outside(sc.meta, frame, 0.0) == 0  # the tank alone does not see it
+    x32 = x.astype(np.float32)
+    lo, hi = sc.config.obstacles[0]
+    x32[0] = (np.float32(lo[0]), 0.03)  # on the box's upstream face, as float32 stores it
+    assert outside(sc.meta, {"position": x32}, 0.0, sc.config.obstacles) == 0
+    x32[0, 0] = np.nextafter(np.float32(lo[0]), np.float32(1.0))  # one ulp inside
+    assert outside(sc.meta, {"position": x32}, 0.0, sc.config.obstacles) == 1
 
 
 def test_a_float32_particle_on_a_side_wall_is_inside_and_one_step_beyond_is_not():
