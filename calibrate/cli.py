@@ -14,7 +14,7 @@ import os
 import sys
 
 from calibrate.data import Z_WINDOW
-from calibrate.loss import BOUNDS, FIT_NAMES, RESOLUTION_ERROR
+from calibrate.loss import BOUNDS, FIT_NAMES, RESOLUTION_ERROR, SCAN_CS
 from jaxsph.cli import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
@@ -285,8 +285,9 @@ def build_parser():
         type=_number_list,
         default=None,
         metavar="LIST",
-        help="--method scan: comma-separated C_S values to scan instead of --scan's even "
-        "grid over [0, 0.4] (then --refine more across their bottom)",
+        help="--method scan: comma-separated C_S values in [{:g}, {:g}] to scan instead of "
+        "--scan's even grid over [{:g}, {:g}] (then --refine more across their "
+        "bottom)".format(*SCAN_CS, *BOUNDS["cs"]),
     )
     f.add_argument(
         "--cache",
@@ -506,15 +507,15 @@ def _check_outputs(a) -> None:
 
 
 def _scan_grid(a):
-    """The scan's C_S values: --values, checked (within the bounds of C_S, at least
-    three distinct), or --scan evenly over the bounds."""
+    """The scan's C_S values: --values, checked (within SCAN_CS, at least three
+    distinct), or --scan evenly over the bounds of C_S."""
     import numpy as np
 
     from calibrate.uncertainty import distinct
 
-    lo, hi = BOUNDS["cs"]
     if a.values is None:
-        return np.linspace(lo, hi, a.scan)
+        return np.linspace(*BOUNDS["cs"], a.scan)
+    lo, hi = SCAN_CS
     v = np.asarray([float(x) for x in a.values.split(",")])
     if v.min() < lo or v.max() > hi:
         raise UsageError(f"--values {a.values}: each C_S must lie in [{lo}, {hi}]")

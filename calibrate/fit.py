@@ -282,15 +282,18 @@ def profile(
     return Profile(*(np.asarray(a) for a in out))
 
 
-def refine_grid(scan, count: int, *, cut: float = 2 * 20.0, bounds=(0.0, 0.4)):
+def refine_grid(scan, count: int, *, cut: float = 2 * 20.0, bounds=None):
     """C_S values across the bottom of a coarse scan: ``count`` evenly from half a
     coarse step below the lowest to half a step above the highest point within ``cut``
     of its minimum, inside ``bounds``, less those the scan already ran to within
     uncertainty.CS_TOL (a value at a bound, or on the coarse grid, would only repeat a
-    run with the same result)."""
+    run with the same result). bounds: by default C_S's BOUNDS, reaching up to the
+    scan's own largest value where that lies past them."""
     from calibrate.uncertainty import distinct
 
     c, f = np.asarray(scan.cs, float), np.asarray(scan.nll, float)
+    if bounds is None:
+        bounds = (BOUNDS["cs"][0], max(BOUNDS["cs"][1], float(c.max())))
     order = np.argsort(c)
     c, f = c[order], f[order]
     low = c[f - f.min() <= cut]

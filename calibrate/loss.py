@@ -43,6 +43,10 @@ FIT_NAMES = ("cs", "eps", "t0")
 # hide behind an experiment that started early.
 BOUNDS = {"cs": (0.0, 0.4), "eps": (0.0, 1.0), "t0": (0.0, 0.05)}
 BOUNDS["cs2"] = (0.0, BOUNDS["cs"][1] ** 2)
+#: The C_S a scan's --values may take. A scan projects nothing, so it may look past the
+#: optimiser's bound: where a profile is still falling at 0.4 (the Koshizuka & Oka front at
+#: nx = 40, docs/calibration.md) only a wider scan says where it turns.
+SCAN_CS = (0.0, 1.0)
 #: Points of the t0 grid that best_shift searches before its parabolic refinement.
 SHIFT_GRID = 401
 

@@ -47,7 +47,7 @@ CASES = [
     (FIT + ["--members", "0"], "members must be at least 1, not 0"),
     (FIT + ["--resolution-error", "-0.1"], "resolution-error must be >= 0, not -0.1"),
     (FIT + ["--scan", "2"], "scan must be at least 3, not 2"),
-    (FIT + ["--values", "0.1,0.5,0.2"], "each C_S must lie in [0.0, 0.4]"),
+    (FIT + ["--values", "0.1,1.5,0.2"], "each C_S must lie in [0.0, 1.0]"),
     (FIT + ["--values", "0.1,0.2,0.1"], "give at least three different C_S"),
     (FIT + ["--values", "0.1,inf"], "--values must be a finite number"),
     (FIT + ["--method", "gradient", "--values", "0,0.1,0.2"], "it needs --method scan"),
