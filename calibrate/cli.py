@@ -641,6 +641,7 @@ def cmd_fit(a) -> int:
         flush=True,
     )
     scan = est = ev_scan = None
+    limits = BOUNDS
     if a.method == "scan":
         from calibrate.fit import scan_fit
         from calibrate.uncertainty import history_evaluator
@@ -649,6 +650,8 @@ def cmd_fit(a) -> int:
         ev_scan = history_evaluator(pb_scan, cache=a.cache)
         res, scan, est = scan_fit(pb_scan, grid, refine=a.refine, callback=show,
                                   evaluate=ev_scan)  # fmt: skip
+        # The scan's C_S lies within the values it ran, which may reach past BOUNDS.
+        limits = dict(BOUNDS, cs=(float(min(scan.cs)), float(max(scan.cs))))
     else:
         res = fit(
             dataclasses.replace(pb, scene=sc0),
@@ -686,12 +689,12 @@ def cmd_fit(a) -> int:
             cache=a.cache, evaluate=ev_scan,
         )  # fmt: skip
     ratios = step_limit_check(pb, sc0.params.replace(cs=theta_fit["cs"], eps=theta_fit["eps"]))
-    pinned = at_bounds({k: theta_fit[k] for k in names})
+    pinned = at_bounds({k: theta_fit[k] for k in names}, bounds=limits)
     for k, side in pinned.items():
         print(
-            f"note: {k} ended on its {side} bound {BOUNDS[k][side == 'upper']}: the loss is "
-            f"lowest at or past the edge of [{BOUNDS[k][0]}, {BOUNDS[k][1]}], so this is the "
-            "bound, not an interior fit"
+            f"note: {k} ended on its {side} bound {limits[k][side == 'upper']:g}: the loss is "
+            f"lowest at or past the edge of [{limits[k][0]:g}, {limits[k][1]:g}], so this is "
+            "the bound, not an interior fit"
         )
 
     def num(x):

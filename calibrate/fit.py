@@ -27,14 +27,16 @@ class FitResult:
     seconds: float
 
 
-def at_bounds(theta: dict, rtol: float = 1e-6) -> dict[str, str]:
-    """The parameters of ``theta`` that sit on a bound of BOUNDS: name -> 'lower'/'upper'.
+def at_bounds(theta: dict, rtol: float = 1e-6, bounds=None) -> dict[str, str]:
+    """The parameters of ``theta`` that sit on a bound of ``bounds`` (default BOUNDS):
+    name -> 'lower'/'upper'.
 
     A fit that ends there has not found a minimum inside the physical range: the loss
     is lowest at or past the edge, and the number is the bound, not a calibration."""
+    bounds = BOUNDS if bounds is None else bounds
     out = {}
     for k, v in theta.items():
-        lo, hi = BOUNDS[k]
+        lo, hi = bounds[k]
         tol = rtol * max(hi - lo, 1e-12)
         if v <= lo + tol:
             out[k] = "lower"

@@ -140,6 +140,10 @@ def test_a_fit_on_a_bound_is_flagged():
     hi = BOUNDS["cs"][1]
     assert at_bounds({"cs": hi, "t0": 0.0, "eps": 0.5}) == {"cs": "upper", "t0": "lower"}
     assert at_bounds({"cs": 0.999 * hi, "t0": 1e-3}) == {}
+    # a scan over [0, 0.8] puts C_S = 0.49 inside the values it ran, not on the bound 0.4
+    scanned = dict(BOUNDS, cs=(0.0, 0.8))
+    assert at_bounds({"cs": 0.49, "t0": 1e-3}, bounds=scanned) == {}
+    assert at_bounds({"cs": 0.8, "t0": 1e-3}, bounds=scanned) == {"cs": "upper"}
 
 
 def test_fit_rejects_bad_input(capsys):

@@ -385,7 +385,6 @@ def test_a_refined_scan_runs_and_counts_each_c_s_once():
     assert np.array_equal(both.nll, scan.nll)  # this scan's points kept
 
 
-
 def test_a_scan_past_the_bound_of_c_s_refines_where_its_profile_turns():
     """A scan lowest at 0.4, the optimiser's bound, refines no further than 0.4; the
     same profile scanned on to 0.8 turns at 0.6, and the refined grid covers that
@@ -401,6 +400,7 @@ def test_a_scan_past_the_bound_of_c_s_refines_where_its_profile_turns():
     wide = np.linspace(0.0, 0.8, 9)
     more = refine_grid(_profile(wide, nll(wide), np.zeros(9), 1e7), 11, cut=3.0)
     assert more.min() < 0.4 < 0.6 < more.max() <= 0.8
+
 
 def test_scan_estimate_of_a_noisy_quadratic_profile_and_its_monte_carlo_error():
     """NLL = (c - 0.15)^2 / (2 0.02^2) + noise of sd 1, t0*(c) = 5 ms - 0.05 (c - 0.15)
