@@ -1027,7 +1027,7 @@ def _uncertainty_report(
     band = None
     if plot and scan is None:
         width = 3 * u.cs_std if math.isfinite(u.cs_std) else 0.1
-        grid = np.clip(cs + width * np.linspace(-1, 1, 9), 0.0, 0.4)
+        grid = np.clip(cs + width * np.linspace(-1, 1, 9), *BOUNDS["cs"])
         scan = profile_scan(pb, grid[distinct(grid)], evaluate=ev)
     if plot:
         band = ev(cs)
