@@ -1,4 +1,4 @@
-"""Command line: ``calibrate fit | gradcheck | profile``. Bad input: one line, exit 2.
+"""Command line: ``calibrate fit | gradcheck | profile | eddy``. Bad input: one line, exit 2.
 
 With no subcommand, ``calibrate [fit options]`` runs ``fit``; bare ``calibrate`` is the
 README's main job: a 2D fit of C_S (and the gate delay t0) to the Koshizuka & Oka front
@@ -53,14 +53,20 @@ def _param_list(s: str) -> str:
     return s
 
 
-def _number_list(s: str) -> str:
-    """argparse type for --values: comma-separated finite numbers (returned as given)."""
-    for v in s.split(","):
-        _finite("each of --values")(v.strip())
-    return s
+def _number_list(option: str = "--values"):
+    """argparse type for ``option``: comma-separated finite numbers (returned as given)."""
+
+    def parse(s: str) -> str:
+        for v in s.split(","):
+            _finite(f"each of {option}")(v.strip())
+        return s
+
+    return parse
 
 
-def _common(p):
+def _common(p, *, front_options: bool = True):
+    """The options every subcommand shares; front_options: also --t-min and --tau, which
+    choose how a fit compares the front."""
     p.add_argument(
         "--data",
         default="koshizuka-oka-1996",
@@ -90,6 +96,12 @@ def _common(p):
         metavar="S",
         help=dt_help(),
     )
+    if front_options:
+        _front_options(p)
+    p.add_argument("--json", default=None, metavar="FILE", help="write the result as JSON here")
+
+
+def _front_options(p):
     p.add_argument(
         "--t-min",
         type=_nonneg("t-min"),
@@ -103,7 +115,6 @@ def _common(p):
         default=0.5,
         help="soft-front temperature in units of dx",
     )
-    p.add_argument("--json", default=None, metavar="FILE", help="write the result as JSON here")
 
 
 _DEFAULTS_NOTE = (
@@ -282,7 +293,7 @@ def build_parser():
                        default=default, help=text)  # fmt: skip
     f.add_argument(
         "--values",
-        type=_number_list,
+        type=_number_list(),
         default=None,
         metavar="LIST",
         help="--method scan: comma-separated C_S values in [{:g}, {:g}] to scan instead of "
@@ -330,7 +341,7 @@ def build_parser():
     r.add_argument("--param", choices=FIT_PARAMS, default="cs", help="the parameter to vary")
     r.add_argument(
         "--values",
-        type=_number_list,
+        type=_number_list(),
         default="0,0.05,0.1,0.15,0.2,0.25,0.3",
         metavar="LIST",
         help="comma-separated values of --param",
@@ -348,6 +359,22 @@ def build_parser():
     r.add_argument(
         "--plot", default=None, metavar="FILE.png", help="write a figure of the profile here"
     )
+    e = sub.add_parser(
+        "eddy",
+        help="the eddy viscosity of a C_S over a run, against constant viscosities",
+        description="Run the dam break of a fit (the les model at --cs, to the end of the "
+        "data window) and report the fluid's eddy viscosity nu_t at each frame, its time "
+        "means and the Smagorinsky length C_S Delta; then run the xsph model with each "
+        "constant viscosity of --nu and compare its front with the data and with the les "
+        "front. " + _DEFAULTS_NOTE,
+    )
+    _common(e, front_options=False)
+    e.add_argument("--cs", type=_nonneg("cs"), default=0.13, metavar="C_S",
+                   help="C_S of the les run")  # fmt: skip
+    e.add_argument("--nu", type=_number_list("--nu"), metavar="LIST",
+                   help="comma list of constant viscosities (m^2/s) for xsph runs")  # fmt: skip
+    e.add_argument("--save-every", type=_positive("save-every"), default=0.01, metavar="S",
+                   help="frame interval (s) at which nu_t is evaluated")  # fmt: skip
     return p
 
 
@@ -490,10 +517,11 @@ def load_data(a, *, t_end: float | None = None):
         d = d.window(t_max=t_end)
         if len(d.T) < 2:
             raise UsageError(f"--t-end {t_end} leaves fewer than two data points")
-    if len(d.window(t_min=a.t_min).T) < 2:
+    t_min = getattr(a, "t_min", 0.0)  # eddy has no --t-min
+    if len(d.window(t_min=t_min).T) < 2:
         raise UsageError(
             f"--data {a.data}: fewer than two data points in the window (Z <= "
-            f"{expdata.Z_WINDOW}, t >= --t-min {a.t_min:g} s)"
+            f"{expdata.Z_WINDOW}, t >= --t-min {t_min:g} s)"
         )
     return d
 
@@ -1196,7 +1224,7 @@ def cmd_profile(a) -> int:
 
     if a.param not in FIT_PARAMS:
         raise UsageError(f"--param must be cs, eps or t0, not {a.param!r}")
-    values = [float(v) for v in a.values.split(",")]  # finite: checked by _number_list
+    values = [float(v) for v in a.values.split(",")]  # finite: checked by _number_list()
     if a.param in ("cs", "eps") and min(values) < 0:
         raise UsageError(f"--values of {a.param} must be >= 0, not {min(values):g}")
     if a.best_t0 and a.param == "t0":
@@ -1238,6 +1266,82 @@ def cmd_profile(a) -> int:
     return 0
 
 
+def cmd_eddy(a) -> int:
+    import numpy as np
+
+    from calibrate import eddy
+    from calibrate.loss import Problem
+    from jaxsph.driver import simulate
+    from jaxsph.integrate import LIMITS
+    from jaxsph.scenes import dam_break
+
+    if a.model != "les":
+        raise UsageError(f"eddy reports the les model's eddy viscosity: --model {a.model} has none")
+    lo, hi = SCAN_CS
+    if not lo <= a.cs <= hi:
+        raise UsageError(f"--cs {a.cs:g}: C_S must lie in [{lo}, {hi}]")
+    nus = [] if a.nu is None else [float(v) for v in a.nu.split(",")]
+    if any(v <= 0 for v in nus):
+        raise UsageError(f"--nu {a.nu}: each viscosity must be positive (m^2/s)")
+    _check_outputs(a)
+    d = load_data(a)
+    overrides = model_args(a)
+
+    def scene(model, params):
+        ph = {k: v for k, v in (overrides or {}).items() if model == "les" or k != "wall_shear"}
+        sc = dam_break(dim=a.dim, nx=a.nx, model=model, column_width=d.L, dt=a.dt,
+                       precision=a.precision, physics_overrides=ph or None,
+                       stabilise=a.stabilise, params=params)  # fmt: skip
+        check_dt(sc, a.dt)
+        return sc
+
+    t_last = Problem(scene=None, data=d).t_last  # the window's end needs no scene
+    if a.save_every > t_last:
+        raise UsageError(f"--save-every {a.save_every:g} s is longer than the data window "
+                         f"({t_last:.3g} s)")  # fmt: skip
+    t_end = a.save_every * math.ceil(round((t_last + 0.005) / a.save_every, 9))  # whole frames
+    les = scene("les", {"cs": a.cs})
+    c = les.config
+    delta = float(les.params.delta_h) * c.h
+    print(f"les at C_S {a.cs:g}: {a.dim}D, nx {a.nx}, {c.n_fluid} fluid particles, dt "
+          f"{c.dt:.3g} s, to {t_end:.3g} s; Delta = {delta * 100:.3g} cm, C_S Delta = "
+          f"{eddy.smagorinsky_length(les) * 100:.4g} cm")  # fmt: skip
+
+    def limits(res):
+        worst = int(np.argmax(res.dt_ratios))
+        return f"largest dt / limit {res.dt_ratios[worst]:.2f} ({LIMITS[worst]})"
+
+    ref = simulate(les, t_end=t_end, save_every=a.save_every, keep_frames=True)
+    hist = eddy.nu_t_history(ref)
+    print(f"{'t (s)':>8s}  " + "  ".join(f"{k + ' nu_t':>11s}" for k in eddy.STATISTICS)
+          + "  (m^2/s)")  # fmt: skip
+    for i, t in enumerate(hist["t"]):
+        print(f"{t:8.3f}  " + "  ".join(f"{hist[k][i]:11.3e}" for k in eddy.STATISTICS))
+    means = eddy.time_means(hist)
+    print("time mean " + "  ".join(f"{means[k]:11.3e}" for k in eddy.STATISTICS))
+    front = eddy.front_comparison(ref, None, d)
+    print(f"front against {d.name}: RMS {front['rms']:.4f} in Z ({front['best_rms']:.4f} at a "
+          f"shift of {1e3 * front['best_shift_s']:+.1f} ms), Z {front['z_end']:.3f} at "
+          f"{t_end:.3g} s; {limits(ref)}")  # fmt: skip
+    out = dict(data=d.name, nx=a.nx, dim=a.dim, precision=a.precision, cs=a.cs, dt=c.dt,
+               t_end=t_end, h_m=c.h, delta_m=delta,
+               smagorinsky_length_m=eddy.smagorinsky_length(les),
+               history={k: v.tolist() for k, v in hist.items()}, time_mean=means, front=front,
+               dt_ratios=dict(zip(LIMITS, map(float, ref.dt_ratios), strict=True)),
+               constant=[])  # fmt: skip
+    _write_json(a.json, out)
+    for nu in nus:
+        res = simulate(scene("xsph", {"nu": nu}), t_end=t_end, save_every=a.save_every)
+        cmp = eddy.front_comparison(res, ref, d)
+        print(f"xsph at nu {nu:g} m^2/s: front RMS {cmp['rms']:.4f} ({cmp['best_rms']:.4f} "
+              f"at {1e3 * cmp['best_shift_s']:+.1f} ms), Z {cmp['z_end']:.3f}; against les: "
+              f"RMS dZ {cmp['rms_vs_les']:.4f}, largest {cmp['max_vs_les']:.4f}; "
+              f"{limits(res)}")  # fmt: skip
+        out["constant"].append(dict(nu=nu, **cmp))
+        _write_json(a.json, out)
+    return 0
+
+
 def main(argv=None) -> int:
     if argv is None:  # the command line, not a caller's process: split the members
         use_every_core()  # over the cores
@@ -1248,7 +1352,9 @@ def main(argv=None) -> int:
         argv = ["fit", *argv]
     try:
         a = parser.parse_args(argv)
-        return {"fit": cmd_fit, "gradcheck": cmd_gradcheck, "profile": cmd_profile}[a.command](a)
+        commands = {"fit": cmd_fit, "gradcheck": cmd_gradcheck, "profile": cmd_profile,
+                    "eddy": cmd_eddy}  # fmt: skip
+        return commands[a.command](a)
     except (UsageError, ValueError) as e:
         print(f"calibrate: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

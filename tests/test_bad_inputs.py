@@ -84,10 +84,15 @@ CASES = [
     (FIT + ["--ad-mode", "sideways"], "--ad-mode: invalid choice: 'sideways'"),
     (["calibrate", "profile", "--param", "zeta"], "--param: invalid choice: 'zeta'"),
     (["calibrate", "profile", "--param", "t0", "--best-t0"], "--best-t0 profiles t0 out"),
+    (["calibrate", "eddy", "--nu", "1e-3,abc"], "each of --nu must be a number, not 'abc'"),
+    (["calibrate", "eddy", "--cs", "1.5"], "--cs 1.5: C_S must lie in [0.0, 1.0]"),
+    (["calibrate", "eddy", "--nu", "1e-3,-1"], "each viscosity must be positive"),
+    (["calibrate", "eddy", "--save-every", "1"], "longer than the data window"),
     # Options that contradict the model.
     (FIT + ["--model", "xsph", "--params", "cs"], "no eddy viscosity"),
     (FIT + ["--model", "sph"], "gradient is exactly zero"),
     (FIT + ["--model", "sph", "--params", "eps"], "no XSPH term"),
+    (["calibrate", "eddy", "--model", "xsph"], "--model xsph has none"),
     (RUN + ["--model", "sph", "--wall-shear"], "--wall-shear acts on the eddy viscosity"),
     (RUN + ["--model", "sph", "--continuity", "xsph"], "--continuity xsph uses the XSPH"),
     # Missing, unreadable and malformed data files.
@@ -110,6 +115,7 @@ CASES = [
     (FIT + ["--cache", "{tmp}/missing/runs"], "does not exist"),
     (["calibrate", "gradcheck", "--json", "{tmp}/missing/g.json"], "does not exist"),
     (["calibrate", "profile", "--plot", "{tmp}/missing/p.png"], "does not exist"),
+    (["calibrate", "eddy", "--json", "{tmp}"], "--json {tmp} is a folder"),
     (["jaxsph", "bench", "--json", "{tmp}/missing/b.json"], "does not exist"),
     (["jaxsph", "bench", "--plot", "{tmp}/b.txt"], "--plot {tmp}/b.txt must end in"),
     # Case files (_CASE is the valid one the others change).
