@@ -24,8 +24,9 @@ row is computed from that file. Run the same command again after an interrupt, e
 a SIGKILL, and each case goes on from the last complete frame of its file
 (io.Writer.resume) or, if its file is complete, only reads it: the frames, and so
 the row, are those of an uninterrupted run. Its ``wall_s`` adds up the parts (each
-to its last frame), ``parts`` counts them. A settled still tank settles again on
-each part before it reads its state from the file.
+to its last frame), ``parts`` counts those that wrote a frame (a pass that only reads
+a complete file is none). A settled still tank settles again on each part before it
+reads its state from the file.
 """
 
 from __future__ import annotations
@@ -159,20 +160,34 @@ def case_path(runs: str, case: dict, *, frame_every: float) -> str:
 
 class _TimedWriter:
     """An io.Writer that also stores, after each frame, the wall time the case has
-    taken so far over all its parts (attribute ``matrix_wall_s``), so that a killed
-    part's time up to its last frame survives in the file."""
+    taken so far over all its parts (attribute ``matrix_wall_s``) and, from this part's
+    first frame on, the parts so far with this one (``matrix_parts``): a killed part's
+    time up to its last frame survives in the file, and a part that writes nothing is
+    not counted. before, parts_before: the wall time and parts of the earlier parts."""
 
-    def __init__(self, writer, before: float):
+    def __init__(self, writer, before: float, parts_before: int):
         self.writer, self.before, self.start = writer, before, time.perf_counter()
+        self.parts_before, self.counted = parts_before, False
 
     def elapsed(self) -> float:
         return self.before + time.perf_counter() - self.start
+
+    @property
+    def parts(self) -> int:
+        return self.parts_before + int(self.counted)
+
+    def count(self) -> None:
+        """Count this part, once."""
+        if not self.counted:
+            self.counted = True
+            self.writer.set_attrs(matrix_parts=self.parts)
 
     def add_front(self, *args, **kw) -> None:
         self.writer.add_front(*args, **kw)
 
     def add_frame(self, *args, **kw) -> None:
         self.writer.add_frame(*args, **kw)
+        self.count()
         self.writer.set_attrs(matrix_wall_s=self.elapsed())
 
 
@@ -193,7 +208,6 @@ def _open_run(path: str, scene, case: dict):
         attrs = io.scene_attrs(scene)
         attrs.update(t_end=case["t_end"], matrix_case=text)
         writer, start, before = io.Writer(path, scene=scene, attrs=attrs), None, (0.0, 0)
-    writer.set_attrs(matrix_parts=before[1] + 1)
     return writer, start, before
 
 
@@ -235,8 +249,8 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
             writer, start, (before, parts) = _open_run(path, sc, case)
         except ValueError as e:  # a file of another run under the case's name
             return dict(row, error=f"cannot resume {path}: {e}", passed=False, wall_s=0.0)
-        writer = _TimedWriter(writer, before)
-        row.update(run_file=os.path.basename(path), parts=parts + 1)
+        writer = _TimedWriter(writer, before, parts)
+        row.update(run_file=os.path.basename(path))
     try:
         res = simulate(sc, t_end=case["t_end"], save_every=frame_every, writer=writer,
                        keep_frames=runs is None, log=log, start=start)  # fmt: skip
@@ -248,8 +262,10 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
         row["wall_s"] = time.perf_counter() - t0 if writer is None else writer.elapsed()
         if writer is not None:
             if start is not None and row.get("steps") == start.step:  # complete: only read
-                row.update(wall_s=writer.before, parts=parts)
-                writer.writer.set_attrs(matrix_parts=parts)
+                row["wall_s"] = writer.before
+            else:  # this part ran, even where it stopped before its first frame
+                writer.count()
+            row["parts"] = writer.parts
             reruns = int(writer.writer.f.attrs.get("matrix_reruns", 0)) + row.get("reruns", 0)
             if "reruns" in row:
                 row["reruns"] = reruns
