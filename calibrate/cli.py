@@ -1292,7 +1292,11 @@ def cmd_eddy(a) -> int:
         sc = dam_break(dim=a.dim, nx=a.nx, model=model, column_width=d.L, dt=a.dt,
                        precision=a.precision, physics_overrides=ph or None,
                        stabilise=a.stabilise, params=params)  # fmt: skip
-        check_dt(sc, a.dt)
+        try:
+            check_dt(sc, a.dt)
+        except UsageError as e:
+            raise UsageError(f"{e} of the {model} run at " + ", ".join(
+                f"{k} {v:g}" for k, v in params.items())) from None  # fmt: skip
         return sc
 
     t_last = Problem(scene=None, data=d).t_last  # the window's end needs no scene
@@ -1301,6 +1305,7 @@ def cmd_eddy(a) -> int:
                          f"({t_last:.3g} s)")  # fmt: skip
     t_end = a.save_every * math.ceil(round((t_last + 0.005) / a.save_every, 9))  # whole frames
     les = scene("les", {"cs": a.cs})
+    constant = [scene("xsph", {"nu": nu}) for nu in nus]  # a --dt too large: refused now
     c = les.config
     delta = float(les.params.delta_h) * c.h
     print(f"les at C_S {a.cs:g}: {a.dim}D, nx {a.nx}, {c.n_fluid} fluid particles, dt "
@@ -1330,9 +1335,9 @@ def cmd_eddy(a) -> int:
                dt_ratios=dict(zip(LIMITS, map(float, ref.dt_ratios), strict=True)),
                constant=[])  # fmt: skip
     _write_json(a.json, out)
-    for nu in nus:
-        res = simulate(scene("xsph", {"nu": nu}), t_end=t_end, save_every=a.save_every)
-        cmp = eddy.front_comparison(res, ref, d)
+    for nu, sc in zip(nus, constant, strict=True):
+        res = simulate(sc, t_end=t_end, save_every=a.save_every)
+        cmp = dict(eddy.front_comparison(res, ref, d), dt=sc.config.dt)
         print(f"xsph at nu {nu:g} m^2/s: front RMS {cmp['rms']:.4f} ({cmp['best_rms']:.4f} "
               f"at {1e3 * cmp['best_shift_s']:+.1f} ms), Z {cmp['z_end']:.3f}; against les: "
               f"RMS dZ {cmp['rms_vs_les']:.4f}, largest {cmp['max_vs_les']:.4f}; "

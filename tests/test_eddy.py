@@ -59,3 +59,12 @@ def test_a_constant_viscosity_equal_to_the_molecular_one_is_les_at_c_s_zero(tmp_
     assert out["history"]["t"][-1] >= 0.267  # the run covers the data window
     printed = capsys.readouterr().out
     assert "C_S Delta = 0 cm" in printed and "xsph at nu 1e-06 m^2/s" in printed
+
+
+def test_a_dt_above_a_constant_viscosity_runs_limit_is_refused_before_any_run(capsys):
+    """The viscous step limit falls as nu grows: --dt is checked against every run's
+    limit before the first one starts."""
+    assert main(["eddy", "--nu", "1e-3,1", "--dt", "1e-4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "above the stability limit" in err[0]
+    assert err[0].endswith("of the xsph run at nu 1")
