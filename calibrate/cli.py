@@ -375,6 +375,12 @@ def build_parser():
                    help="comma list of constant viscosities (m^2/s) for xsph runs")  # fmt: skip
     e.add_argument("--save-every", type=_positive("save-every"), default=0.01, metavar="S",
                    help="frame interval (s) at which nu_t is evaluated")  # fmt: skip
+    e.add_argument("--members", type=_count("members", minimum=1), default=4, metavar="M",
+                   help="runs whose initial lattices differ by a seeded jitter")  # fmt: skip
+    e.add_argument("--jitter", type=_nonneg("jitter"), default=0.05,
+                   help="largest initial displacement of the members, in units of dx")  # fmt: skip
+    e.add_argument("--seed", type=_count("seed", minimum=0), default=0,
+                   help="seed of the members' jitter")  # fmt: skip
     return p
 
 
@@ -1267,12 +1273,8 @@ def cmd_profile(a) -> int:
 
 
 def cmd_eddy(a) -> int:
-    import numpy as np
-
     from calibrate import eddy
     from calibrate.loss import Problem
-    from jaxsph.driver import simulate
-    from jaxsph.integrate import LIMITS
     from jaxsph.scenes import dam_break
 
     if a.model != "les":
@@ -1309,41 +1311,16 @@ def cmd_eddy(a) -> int:
     c = les.config
     delta = float(les.params.delta_h) * c.h
     print(f"les at C_S {a.cs:g}: {a.dim}D, nx {a.nx}, {c.n_fluid} fluid particles, dt "
-          f"{c.dt:.3g} s, to {t_end:.3g} s; Delta = {delta * 100:.3g} cm, C_S Delta = "
+          f"{c.dt:.3g} s, to {t_end:.3g} s; {a.members} member(s) jittered by {a.jitter:g} "
+          f"dx (seed {a.seed}); Delta = {delta * 100:.3g} cm, C_S Delta = "
           f"{eddy.smagorinsky_length(les) * 100:.4g} cm")  # fmt: skip
 
-    def limits(res):
-        worst = int(np.argmax(res.dt_ratios))
-        return f"largest dt / limit {res.dt_ratios[worst]:.2f} ({LIMITS[worst]})"
+    def save(out):  # after every scene's members, so an interrupt keeps what ran
+        _write_json(a.json, dict(out, nx=a.nx, precision=a.precision))
 
-    ref = simulate(les, t_end=t_end, save_every=a.save_every, keep_frames=True)
-    hist = eddy.nu_t_history(ref)
-    print(f"{'t (s)':>8s}  " + "  ".join(f"{k + ' nu_t':>11s}" for k in eddy.STATISTICS)
-          + "  (m^2/s)")  # fmt: skip
-    for i, t in enumerate(hist["t"]):
-        print(f"{t:8.3f}  " + "  ".join(f"{hist[k][i]:11.3e}" for k in eddy.STATISTICS))
-    means = eddy.time_means(hist)
-    print("time mean " + "  ".join(f"{means[k]:11.3e}" for k in eddy.STATISTICS))
-    front = eddy.front_comparison(ref, None, d)
-    print(f"front against {d.name}: RMS {front['rms']:.4f} in Z ({front['best_rms']:.4f} at a "
-          f"shift of {1e3 * front['best_shift_s']:+.1f} ms), Z {front['z_end']:.3f} at "
-          f"{t_end:.3g} s; {limits(ref)}")  # fmt: skip
-    out = dict(data=d.name, nx=a.nx, dim=a.dim, precision=a.precision, cs=a.cs, dt=c.dt,
-               t_end=t_end, h_m=c.h, delta_m=delta,
-               smagorinsky_length_m=eddy.smagorinsky_length(les),
-               history={k: v.tolist() for k, v in hist.items()}, time_mean=means, front=front,
-               dt_ratios=dict(zip(LIMITS, map(float, ref.dt_ratios), strict=True)),
-               constant=[])  # fmt: skip
-    _write_json(a.json, out)
-    for nu, sc in zip(nus, constant, strict=True):
-        res = simulate(sc, t_end=t_end, save_every=a.save_every)
-        cmp = dict(eddy.front_comparison(res, ref, d), dt=sc.config.dt)
-        print(f"xsph at nu {nu:g} m^2/s: front RMS {cmp['rms']:.4f} ({cmp['best_rms']:.4f} "
-              f"at {1e3 * cmp['best_shift_s']:+.1f} ms), Z {cmp['z_end']:.3f}; against les: "
-              f"RMS dZ {cmp['rms_vs_les']:.4f}, largest {cmp['max_vs_les']:.4f}; "
-              f"{limits(res)}")  # fmt: skip
-        out["constant"].append(dict(nu=nu, **cmp))
-        _write_json(a.json, out)
+    eddy.report(les, dict(zip(nus, constant, strict=True)), d, t_end=t_end,
+                save_every=a.save_every, members=a.members, jitter=a.jitter, seed=a.seed,
+                save=save)  # fmt: skip
     return 0
 
 

@@ -45,17 +45,21 @@ def test_the_statistics_of_a_uniform_shear_give_smagorinskys_nu_t():
 
 
 def test_a_constant_viscosity_equal_to_the_molecular_one_is_les_at_c_s_zero(tmp_path, capsys):
-    """At C_S = 0 nu_t vanishes and the les equations are xsph's: the command's constant
-    viscosity run at the molecular viscosity must then give the les front."""
+    """At C_S = 0 nu_t vanishes and the les equations are xsph's: each member's
+    constant-viscosity run at the molecular viscosity must then give its les front,
+    while the members' jittered lattices give fronts of their own."""
     path = tmp_path / "eddy.json"
     assert main(["eddy", "--nx", "4", "--cs", "0", "--nu", "1e-6", "--save-every", "0.05",
-                 "--json", str(path)]) == 0  # fmt: skip
+                 "--members", "2", "--json", str(path)]) == 0  # fmt: skip
     out = json.loads(path.read_text())
-    assert out["smagorinsky_length_m"] == 0.0
+    assert out["smagorinsky_length_m"] == 0.0 and out["members"] == 2
     assert max(out["history"]["max"]) == 0.0
     (const,) = out["constant"]
-    assert const["rms_vs_les"] < 1e-6 and const["max_vs_les"] < 1e-6
-    assert const["rms"] == pytest.approx(out["front"]["rms"], abs=1e-6)
+    assert max(const["rms_vs_les"]["members"]) < 1e-6
+    assert max(const["max_vs_les"]["members"]) < 1e-6
+    np.testing.assert_allclose(const["rms"]["members"], out["front"]["rms"]["members"],
+                               atol=1e-6)  # fmt: skip
+    assert out["front"]["z_end"]["sd"] > 0  # two realisations, not one run twice
     assert out["history"]["t"][-1] >= 0.267  # the run covers the data window
     printed = capsys.readouterr().out
     assert "C_S Delta = 0 cm" in printed and "xsph at nu 1e-06 m^2/s" in printed
