@@ -155,13 +155,21 @@ def report(les, constant: dict, data, *, t_end: float, save_every: float, member
         f"({_pm(front['best_rms'], '.4f')} at a shift of "
         f"{_pm(front['best_shift_s'], '+.1f', 1e3)} ms), Z {_pm(front['z_end'], '.3f')} at "
         f"{t_end:.3g} s; {limits(refs)}")  # fmt: skip
+    # The les front's own scatter, the scale of the comparisons below: each member
+    # against the next one.
+    pairs = [front_comparison(refs[(m + 1) % members], r, data) for m, r in enumerate(refs)]
+    scatter = spread([{k: p[k] for k in ("rms_vs_les", "max_vs_les")} for p in pairs])
+    if members > 1:
+        log(f"les members against each other: RMS dZ {_pm(scatter['rms_vs_les'], '.4f')}, "
+            f"largest {_pm(scatter['max_vs_les'], '.4f')}")  # fmt: skip
     c = les.config
     out = dict(data=data.name, dim=c.dim, cs=float(les.params.cs), dt=c.dt, t_end=t_end,
                h_m=c.h, delta_m=float(les.params.delta_h) * c.h,
                smagorinsky_length_m=smagorinsky_length(les), members=members,
                jitter=jitter, seed=seed,
                history={k: v.tolist() for k, v in mean_hist.items()}, time_mean=means,
-               front=front, constant=[])  # fmt: skip
+               front=front, les_scatter=scatter if members > 1 else None,
+               constant=[])  # fmt: skip
     if save is not None:
         save(out)
     for nu, sc in constant.items():
