@@ -1309,7 +1309,7 @@ def cmd_eddy(a) -> int:
     les = scene("les", {"cs": a.cs})
     constant = [scene("xsph", {"nu": nu}) for nu in nus]  # a --dt too large: refused now
     c = les.config
-    delta = float(les.params.delta_h) * c.h
+    delta = eddy.filter_width(les)
     print(f"les at C_S {a.cs:g}: {a.dim}D, nx {a.nx}, {c.n_fluid} fluid particles, dt "
           f"{c.dt:.3g} s, to {t_end:.3g} s; {a.members} member(s) jittered by {a.jitter:g} "
           f"dx (seed {a.seed}); Delta = {delta * 100:.3g} cm, C_S Delta = "

@@ -54,9 +54,8 @@ def nu_t_history(result) -> dict[str, np.ndarray]:
     def field(state, walls):
         return eddy_viscosity_field(cfg, params, state, walls, neighbor_table(cfg, state, walls))
 
-    rows = []
+    rows, dtype = [], sc.state.position.dtype
     for fr in result.frames:
-        dtype = sc.state.position.dtype
         s = State(*(jnp.asarray(fr[k], dtype) for k in ("position", "velocity", "density")))
         rows.append(field_statistics(field(s, sc.walls)))
     out = {k: np.array([r[k] for r in rows]) for k in STATISTICS}
@@ -70,10 +69,14 @@ def time_means(history: dict[str, np.ndarray]) -> dict[str, float]:
     return {k: float(np.mean(history[k][after])) for k in STATISTICS}
 
 
+def filter_width(scene) -> float:
+    """The LES filter width Delta = delta_h h (m) of eq. 26 (the paper's 4h)."""
+    return float(scene.params.delta_h) * float(scene.config.h)
+
+
 def smagorinsky_length(scene) -> float:
-    """C_S Delta = C_S delta_h h (m): the mixing length of eq. 26."""
-    p = scene.params
-    return float(p.cs) * float(p.delta_h) * float(scene.config.h)
+    """C_S Delta (m): the mixing length of eq. 26."""
+    return float(scene.params.cs) * filter_width(scene)
 
 
 def front_comparison(result, reference, data) -> dict[str, float]:
@@ -108,12 +111,15 @@ def member_scenes(scene, *, members: int, jitter: float, seed: int) -> list:
 
 def spread(rows: list[dict]) -> dict[str, dict]:
     """For each number of the members' dicts ``rows``: its mean, its standard deviation
-    across the members (ddof 1; 0 for one member) and the members' values."""
+    across the members (jaxsph.ensemble.mean_std: ddof 1, 0 for one member) and the
+    members' values."""
+    from jaxsph.ensemble import mean_std
+
     out = {}
     for k in rows[0]:
         v = np.asarray([r[k] for r in rows], dtype=float)
-        sd = float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
-        out[k] = dict(mean=float(v.mean()), sd=sd, members=v.tolist())
+        mean, sd = mean_std(v)
+        out[k] = dict(mean=float(mean), sd=float(sd), members=v.tolist())
     return out
 
 
@@ -157,18 +163,19 @@ def report(les, constant: dict, data, *, t_end: float, save_every: float, member
         f"{t_end:.3g} s; {limits(refs)}")  # fmt: skip
     # The les front's own scatter, the scale of the comparisons below: each member
     # against the next one.
-    pairs = [front_comparison(refs[(m + 1) % members], r, data) for m, r in enumerate(refs)]
-    scatter = spread([{k: p[k] for k in ("rms_vs_les", "max_vs_les")} for p in pairs])
+    scatter = None
     if members > 1:
+        pairs = [front_comparison(refs[(m + 1) % members], r, data) for m, r in enumerate(refs)]
+        scatter = spread([{k: p[k] for k in ("rms_vs_les", "max_vs_les")} for p in pairs])
         log(f"les members against each other: RMS dZ {_pm(scatter['rms_vs_les'], '.4f')}, "
             f"largest {_pm(scatter['max_vs_les'], '.4f')}")  # fmt: skip
     c = les.config
     out = dict(data=data.name, dim=c.dim, cs=float(les.params.cs), dt=c.dt, t_end=t_end,
-               h_m=c.h, delta_m=float(les.params.delta_h) * c.h,
+               h_m=c.h, delta_m=filter_width(les),
                smagorinsky_length_m=smagorinsky_length(les), members=members,
                jitter=jitter, seed=seed,
                history={k: v.tolist() for k, v in mean_hist.items()}, time_mean=means,
-               front=front, les_scatter=scatter if members > 1 else None,
+               front=front, les_scatter=scatter,
                constant=[])  # fmt: skip
     if save is not None:
         save(out)
