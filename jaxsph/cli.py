@@ -387,7 +387,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE.h5",
         help="continue the run in FILE.h5 from its last complete frame, with its options",
     )
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar, and no progress lines of --settle",
+    )
     sub.add_parser(
         "scenes",
         help="list the scenes and their parameters",
@@ -514,10 +518,12 @@ def _scene_from_args(a):
         if a.scene != "hydrostatic":
             raise UsageError(f"--settle needs water at rest (hydrostatic), not {a.scene}")
         print("settling the water at rest (jaxsph.packing.settle) ...", flush=True)
+    log = None if a.no_progress else _indented
+    settle = dict(settle=True, settle_seed=a.settle_seed, settle_log=log) if a.settle else {}
     scene = SCENES[a.scene](
         dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
         mirror_walls=a.walls == "mirror", physics_overrides=overrides, stabilise=a.stabilise,
-        **(dict(settle=True, settle_seed=a.settle_seed) if a.settle else {}),
+        **settle,
     )  # fmt: skip
     check_dt(scene, a.dt)
     if a.dt is not None:
@@ -565,6 +571,11 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
         f"{f', integrator {c.physics.integrator}' if c.physics.integrator != 'pc' else ''}"
         f"{_settled(m)}; params: {prm}"
     )
+
+
+def _indented(line: str):
+    """Print a progress line under the command's own lines."""
+    print("  " + line, flush=True)
 
 
 def _settled(meta: dict) -> str:

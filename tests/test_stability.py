@@ -119,6 +119,27 @@ def test_a_start_that_does_not_settle_is_a_failed_row_and_a_run_exit_3(monkeypat
     assert not out.exists()
 
 
+def _logs_and_fails(*args, log=None, **kwargs):
+    if log is not None:
+        log("settle: 5000 iterations, largest |dv/dt| 1.00e-01 m/s^2")
+    _unsettled()
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_settle_prints_its_progress_under_jaxsph_run_unless_no_progress(monkeypatch, tmp_path,
+                                                                        capsys, quiet):  # fmt: skip
+    """The relaxation's progress lines reach the terminal (a 3D settle takes many
+    minutes), and --no-progress silences them as it does the bar."""
+    from jaxsph import packing
+    from jaxsph.cli import main
+
+    monkeypatch.setattr(packing, "_relax", _logs_and_fails)
+    main(["run", "hydrostatic", "--nx", "4", "--settle", "--t-end", "0.1",
+          "--out", str(tmp_path / "x.h5")] + ["--no-progress"] * quiet)  # fmt: skip
+    shown = "settle: 5000 iterations" in capsys.readouterr().out
+    assert shown is not quiet
+
+
 #: A short float64 dam break (the matrix's dam case at nx = 6), a frame every 0.02 s.
 SHORT_DAM = dict(kind="dam", dim=2, nx=6, model="les", precision="float64", t_end=0.2,
                  scene={"dt": 2e-4})  # fmt: skip
