@@ -218,10 +218,11 @@ class Case:
     def fail(self, key: str, problem: str):
         raise CaseError(f"{self.source}: {key}: {problem}")
 
-    def scene(self):
+    def scene(self, *, settle_log=None):
         """The Scene this case describes (scenes.tank.tank_scene); meta holds the case's
         name as ``scene`` and its text as ``case_toml``. CaseError where time.dt is
-        above the stability limit at rest."""
+        above the stability limit at rest. settle_log: a callable for the progress lines
+        of ``[start] settle``."""
         from jaxsph.integrate import stable_dt
         from jaxsph.scenes.tank import tank_scene
 
@@ -241,7 +242,7 @@ class Case:
             from jaxsph.packing import settle
 
             try:
-                scene, _ = settle(scene, seed=self.settle_seed)
+                scene, _ = settle(scene, seed=self.settle_seed, log=settle_log)
             except ValueError as e:
                 self.fail("start.settle", str(e))
         scene = with_arithmetic(scene, self.precision)  # a mixed scene settles in float64

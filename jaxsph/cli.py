@@ -518,12 +518,11 @@ def _scene_from_args(a):
         if a.scene != "hydrostatic":
             raise UsageError(f"--settle needs water at rest (hydrostatic), not {a.scene}")
         print("settling the water at rest (jaxsph.packing.settle) ...", flush=True)
-    log = None if a.no_progress else _indented
-    settle = dict(settle=True, settle_seed=a.settle_seed, settle_log=log) if a.settle else {}
+    settle = dict(settle=True, settle_seed=a.settle_seed) if a.settle else {}
     scene = SCENES[a.scene](
         dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
         mirror_walls=a.walls == "mirror", physics_overrides=overrides, stabilise=a.stabilise,
-        **settle,
+        settle_log=_settle_log(a), **settle,
     )  # fmt: skip
     check_dt(scene, a.dt)
     if a.dt is not None:
@@ -552,7 +551,7 @@ def _scene_from_case(a):
     else:
         case = casefile.loads(io.case_text(a.resume), source=a.scene)
     enable_precision(case.precision)
-    scene = case.scene()
+    scene = case.scene(settle_log=_settle_log(a))
     a.t_end, a.save_every, a.precision = case.t_end, case.save_every, case.precision
     print(settings_line(scene, t_end=a.t_end, save_every=a.save_every), flush=True)
     return scene
@@ -576,6 +575,12 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
 def _indented(line: str):
     """Print a progress line under the command's own lines."""
     print("  " + line, flush=True)
+
+
+def _settle_log(a):
+    """Where a settled start's progress lines go: the terminal, or nowhere under
+    --no-progress."""
+    return None if a.no_progress else _indented
 
 
 def _settled(meta: dict) -> str:

@@ -234,8 +234,7 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
     build = hydrostatic if case["kind"] == "still" else dam_break
     kw = {k: case[k] for k in ("dim", "nx", "model", "precision")}
     try:
-        progress = {"settle_log": log} if log and case.get("scene", {}).get("settle") else {}
-        sc = build(**kw, **case.get("scene", {}), **progress)
+        sc = build(**kw, **case.get("scene", {}), settle_log=log)
     except SettleError as e:  # a settled start that did not settle: a failed row
         return dict(case, error=str(e), passed=False, wall_s=0.0)
     c, m = sc.config, sc.meta

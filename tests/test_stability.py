@@ -125,17 +125,42 @@ def _logs_and_fails(*args, log=None, **kwargs):
     _unsettled()
 
 
+SETTLED_CASE = """
+[case]
+name = "still"
+length_scale = 0.146
+[tank]
+dim = 2
+length = 0.292
+height = 0.584
+[[fluid]]
+size = [0.292, 0.146]
+[resolution]
+particles = 4
+across = "length_scale"
+[time]
+t_end = 0.1
+[start]
+settle = true
+"""
+
+
 @pytest.mark.parametrize("quiet", [False, True])
-def test_settle_prints_its_progress_under_jaxsph_run_unless_no_progress(monkeypatch, tmp_path,
-                                                                        capsys, quiet):  # fmt: skip
+@pytest.mark.parametrize("source", ["options", "case file"])
+def test_settle_prints_its_progress_unless_no_progress(monkeypatch, tmp_path, capsys, quiet,
+                                                       source):  # fmt: skip
     """The relaxation's progress lines reach the terminal (a 3D settle takes many
-    minutes), and --no-progress silences them as it does the bar."""
+    minutes), from --settle and from a case file's [start] settle alike, and
+    --no-progress silences them as it does the bar."""
     from jaxsph import packing
     from jaxsph.cli import main
 
     monkeypatch.setattr(packing, "_relax", _logs_and_fails)
-    main(["run", "hydrostatic", "--nx", "4", "--settle", "--t-end", "0.1",
-          "--out", str(tmp_path / "x.h5")] + ["--no-progress"] * quiet)  # fmt: skip
+    case = tmp_path / "still.toml"
+    case.write_text(SETTLED_CASE)
+    scene = ["hydrostatic", "--nx", "4", "--settle", "--t-end", "0.1"]
+    main(["run"] + (scene if source == "options" else [str(case)])
+         + ["--out", str(tmp_path / "x.h5")] + ["--no-progress"] * quiet)  # fmt: skip
     shown = "settle: 5000 iterations" in capsys.readouterr().out
     assert shown is not quiet
 
