@@ -218,11 +218,12 @@ class Case:
     def fail(self, key: str, problem: str):
         raise CaseError(f"{self.source}: {key}: {problem}")
 
-    def scene(self, *, settle_log=None):
+    def scene(self, *, settle_log=None, settle_from: str | None = None):
         """The Scene this case describes (scenes.tank.tank_scene); meta holds the case's
         name as ``scene`` and its text as ``case_toml``. CaseError where time.dt is
         above the stability limit at rest. settle_log: a callable for the progress lines
-        of ``[start] settle``."""
+        of ``[start] settle``; settle_from: the file of an interrupted run of this case,
+        whose settled start is read instead of relaxed again (packing.settle)."""
         from jaxsph.integrate import stable_dt
         from jaxsph.scenes.tank import tank_scene
 
@@ -242,7 +243,8 @@ class Case:
             from jaxsph.packing import settle
 
             try:
-                scene, _ = settle(scene, seed=self.settle_seed, log=settle_log)
+                scene, _ = settle(scene, seed=self.settle_seed, log=settle_log,
+                                  reuse=settle_from)  # fmt: skip
             except ValueError as e:
                 self.fail("start.settle", str(e))
         scene = with_arithmetic(scene, self.precision)  # a mixed scene settles in float64

@@ -522,7 +522,7 @@ def _scene_from_args(a):
     scene = SCENES[a.scene](
         dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
         mirror_walls=a.walls == "mirror", physics_overrides=overrides, stabilise=a.stabilise,
-        settle_log=_settle_log(a), **settle,
+        settle_log=_settle_log(a), settle_from=a.resume, **settle,
     )  # fmt: skip
     check_dt(scene, a.dt)
     if a.dt is not None:
@@ -551,7 +551,7 @@ def _scene_from_case(a):
     else:
         case = casefile.loads(io.case_text(a.resume), source=a.scene)
     enable_precision(case.precision)
-    scene = case.scene(settle_log=_settle_log(a))
+    scene = case.scene(settle_log=_settle_log(a), settle_from=a.resume)
     a.t_end, a.save_every, a.precision = case.t_end, case.save_every, case.precision
     print(settings_line(scene, t_end=a.t_end, save_every=a.save_every), flush=True)
     return scene

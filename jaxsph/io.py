@@ -100,6 +100,26 @@ def scene_attrs(scene) -> dict:
     return attrs
 
 
+def settled_start(path: str):
+    """The settled start that the run file ``path`` records: (its settled_* attributes
+    as a dict, the fluid's positions and densities in its first frame), or None where
+    the file cannot be read, records no settled start or holds no complete first
+    frame. The first frame of a run is its start (step 0)."""
+    try:
+        with h5py.File(path, "r") as f:
+            a = f.attrs
+            fields = {k[len("settled_") :]: _plain(a[k]) for k in a if k.startswith("settled_")}
+            data = ("t", "step", "config", "dt_ratios", *FRAME_ARRAYS)
+            if (not fields or any(f"frames/{k}" not in f for k in data)
+                    or min(f[f"frames/{k}"].shape[0] for k in data) == 0
+                    or int(f["frames/step"][0]) != 0):  # fmt: skip
+                return None
+            fluid = f["particles/kind"][:] == 0
+            return fields, f["frames/position"][0][fluid], f["frames/density"][0][fluid]
+    except (OSError, KeyError):
+        return None
+
+
 class Writer:
     """Appends fronts and frames of a run of ``scene`` to an HDF5 file, flushing after
     each append. Frames are stored in the scene's precision (f4 or f8)."""

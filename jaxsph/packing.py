@@ -192,7 +192,8 @@ def _fresh(x, rho, dt):
 
 
 def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
-           max_iter: int = MAX_ITER, probe: bool = True, log=None):  # fmt: skip
+           max_iter: int = MAX_ITER, probe: bool = True, log=None,
+           reuse: str | None = None):  # fmt: skip
     """The scene with its fluid settled into a stable equilibrium, at rest.
 
     jitter: the uniform random displacement (up to +-jitter dx in each component) of
@@ -201,6 +202,11 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     relax again, leaving any saddle the descent stopped on (SADDLE_KICK); without it
     the lattice with jitter 0 settles into its unstable symmetric equilibrium. log: a
     callable for progress lines. max_iter bounds each descent.
+    reuse: the HDF5 file of a run of this scene that started settled (jaxsph run, the
+    stability matrix). Where its first frame is complete and it was settled with the
+    same jitter and seed, that frame is the result, read instead of relaxed again: an
+    interrupted run resumes without repeating a relaxation that takes an hour on the
+    3D slab. Otherwise (no such file, no complete frame) the scene settles as without.
     Returns (scene, Settled); the scene's meta records the settling under "settled".
     SettleError if a relaxation does not reach ``tol`` within ``max_iter``
     iterations, its neighbour table overflows, or the probes still find a saddle after
@@ -214,6 +220,15 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     if not tol > 0:
         raise ValueError(f"tol must be positive (m/s^2), not {tol}")
     dtype = s.position.dtype
+    kept = None if reuse is None else _recorded(reuse, scene, jitter=jitter, seed=seed)
+    if kept is not None:
+        x, rho, info = kept
+        if log is not None:
+            log(
+                f"settle: the settled start of {reuse} ({info.iterations} iterations, "
+                f"seed {info.seed}), read from its first frame"
+            )
+        return _settled_scene(scene, x, rho, info), info
     cfg = force_config(scene.config)
     start = [np.asarray(a) for a in (s.position, s.density, scene.walls)]
     # Only the wall force's constant acts at rest; it is taken in the scene's precision,
@@ -237,6 +252,33 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     drop = float(np.mean(np.asarray(s.position, float)[:, 1]) - np.mean(x[:, 1])) / cfg.dx
     info = Settled(iterations=it, residual=residual, jitter=float(jitter), seed=int(seed),
                    mean_drop_dx=drop, escapes=escapes)  # fmt: skip
+    return _settled_scene(scene, x, rho, info), info
+
+
+def _recorded(path: str, scene, *, jitter: float, seed: int):
+    """(x, rho, Settled) of the settled start recorded in the run file ``path``, or
+    None where it records none of this scene's fluid with this jitter and seed."""
+    from jaxsph import io
+
+    rec = io.settled_start(path)
+    if rec is None:
+        return None
+    fields, x, rho = rec
+    try:
+        info = Settled(**fields)
+    except TypeError:  # written by a version with other fields
+        return None
+    if (info.jitter, info.seed) != (float(jitter), int(seed)):
+        return None
+    if x.shape != scene.state.position.shape or rho.shape != scene.state.density.shape:
+        return None
+    return x, rho, info
+
+
+def _settled_scene(scene, x, rho, info: Settled):
+    """``scene`` at rest at the settled positions x and densities rho."""
+    s = scene.state
+    dtype = s.position.dtype
     # The velocity keeps the scene's dtype (float32 under a mixed scene's float64 state).
     state = State(jnp.asarray(x, dtype), jnp.zeros(x.shape, s.velocity.dtype),
                   jnp.asarray(rho, dtype))  # fmt: skip
@@ -245,7 +287,7 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     if config.n_solid and config.physics.obstacle == "summation":  # see boundary.py
         config = config.replace(solid_offset=boundary.summation_offsets(config, state,
                                                                         scene.walls))  # fmt: skip
-    return dataclasses.replace(scene, config=config, state=state, meta=meta), info
+    return dataclasses.replace(scene, config=config, state=state, meta=meta)
 
 
 def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, probe, log):

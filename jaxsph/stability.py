@@ -25,8 +25,8 @@ a SIGKILL, and each case goes on from the last complete frame of its file
 (io.Writer.resume) or, if its file is complete, only reads it: the frames, and so
 the row, are those of an uninterrupted run. Its ``wall_s`` adds up the parts (each
 to its last frame), ``parts`` counts those that wrote a frame (a pass that only reads
-a complete file is none). A settled still tank settles again on each part before it
-reads its state from the file.
+a complete file is none). A settled still tank reads its settled start from the
+file's first frame on each part after the first (packing.settle's ``reuse``).
 """
 
 from __future__ import annotations
@@ -233,8 +233,9 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
 
     build = hydrostatic if case["kind"] == "still" else dam_break
     kw = {k: case[k] for k in ("dim", "nx", "model", "precision")}
+    path = None if runs is None else case_path(runs, case, frame_every=frame_every)
     try:
-        sc = build(**kw, **case.get("scene", {}), settle_log=log)
+        sc = build(**kw, **case.get("scene", {}), settle_log=log, settle_from=path)
     except SettleError as e:  # a settled start that did not settle: a failed row
         return dict(case, error=str(e), passed=False, wall_s=0.0)
     c, m = sc.config, sc.meta
@@ -244,7 +245,6 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
     t0 = time.perf_counter()
     writer = start = None
     if runs is not None:
-        path = case_path(runs, case, frame_every=frame_every)
         try:
             writer, start, (before, parts) = _open_run(path, sc, case)
         except ValueError as e:  # a file of another run under the case's name

@@ -130,3 +130,41 @@ def test_resume_cuts_an_incomplete_frame_and_writes_it_again(tmp_path, capsys, p
         np.testing.assert_array_equal(getattr(again, name), getattr(full, name))
     np.testing.assert_array_equal(again.front_t, full.front_t)
     np.testing.assert_array_equal(again.front_x, full.front_x)
+
+
+def _no_relaxation(*args, **kwargs):
+    raise AssertionError("relaxed again: the settled start was not read from the file")
+
+
+@pytest.mark.parametrize("precision", ["float32", "mixed"])
+def test_a_settled_run_resumes_from_its_recorded_start_without_relaxing(
+    tmp_path, capsys, monkeypatch, precision
+):
+    """--resume of a --settle run reads the settled start from the file's first frame
+    (a 3D settle takes an hour) and writes the frames of the uninterrupted run; a file
+    cut before its first frame is complete settles again."""
+    from jaxsph import packing
+    from jaxsph.cli import main
+
+    out = tmp_path / "run.h5"
+    args = ["run", "hydrostatic", "--nx", "4", "--settle", "--settle-seed", "3",
+            "--t-end", "0.03", "--save-every", "0.01", "--out", str(out),
+            "--precision", precision]  # fmt: skip
+    assert main(args) == 0
+    full = jaxsph.read(str(out))
+    with h5py.File(out, "r+") as f:  # killed after its second frame
+        f["frames/t"].resize(2, axis=0)
+    monkeypatch.setattr(packing, "_CACHE", {})
+    monkeypatch.setattr(packing, "_relax", _no_relaxation)
+    assert main(["run", "--resume", str(out)]) == 0
+    assert "read from its first frame" in capsys.readouterr().out
+    again = jaxsph.read(str(out))
+    np.testing.assert_array_equal(again.t, full.t)
+    for name in ("position", "velocity", "density", "pressure"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(full, name))
+    with h5py.File(out) as f:
+        assert f.attrs["settled_seed"] == 3 and f.attrs["settled_iterations"] > 0
+    with h5py.File(out, "r+") as f:  # killed before its first frame was complete
+        f["frames/t"].resize(0, axis=0)
+    with pytest.raises(AssertionError, match="relaxed again"):
+        main(["run", "--resume", str(out), "--no-progress"])

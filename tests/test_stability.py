@@ -208,6 +208,29 @@ def test_a_case_cut_short_resumes_from_its_file_to_the_uninterrupted_row(tmp_pat
     assert refused["passed"] is False and "holds another case" in refused["error"]
 
 
+def test_a_settled_case_resumes_from_its_file_without_relaxing_again(tmp_path, monkeypatch):
+    """A settled still tank's later parts read the settled start from the file's first
+    frame (the 3D slab's relaxation takes an hour) and reach the uninterrupted row."""
+    import h5py
+
+    from jaxsph import packing
+    from jaxsph.stability import case_path
+
+    case = dict(kind="still", dim=2, nx=4, model="les", precision="float64", t_end=0.1,
+                scene={"settle": True, "settle_seed": 5})  # fmt: skip
+    first = run_case(case, frame_every=0.02, runs=str(tmp_path))
+    with h5py.File(case_path(str(tmp_path), case, frame_every=0.02), "r+") as f:
+        f["frames/t"].resize(3, axis=0)
+    monkeypatch.setattr(packing, "_CACHE", {})
+    monkeypatch.setattr(packing, "_relax", _unsettled)  # a relaxation would fail the row
+    again = run_case(case, frame_every=0.02, runs=str(tmp_path))
+    assert again["error"] is None and again["parts"] == 2
+    assert again["settled"] == first["settled"] and again["t"] == first["t"]
+    np.testing.assert_allclose(again["vmax_over_sqrt_gH0"], first["vmax_over_sqrt_gH0"],
+                               rtol=1e-12, atol=0)  # fmt: skip
+    assert again["bed_pressure_over_rho_g_H0"] == first["bed_pressure_over_rho_g_H0"]
+
+
 def test_the_matrix_refuses_a_runs_folder_that_is_a_file_and_an_empty_matrix(tmp_path, capsys):
     from jaxsph.stability import main
 

@@ -30,6 +30,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
         settle: bool = False,
         settle_seed: int = 0,
         settle_log=None,
+        settle_from: str | None = None,
         obstacles=(),
     ) -> Scene:
         if dim not in (2, 3):
@@ -53,7 +54,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
         if settle:
             from jaxsph.packing import settle as settle_scene
 
-            scene, _ = settle_scene(scene, seed=settle_seed, log=settle_log)
+            scene, _ = settle_scene(scene, seed=settle_seed, log=settle_log, reuse=settle_from)
         return with_arithmetic(scene, precision)  # a mixed scene settles in float64
 
     build.__name__ = build.__qualname__ = name.replace("-", "_")
@@ -87,6 +88,8 @@ _ARGS = """
     10 s in float64 (in float32 only in `sph`); the square lattice itself is unstable
     under the load (docs/stability.md). settle_log: a callable for the relaxation's
     progress lines (one every 5,000 iterations; the 3D slab's takes many minutes).
+    settle_from: the file of an interrupted run of this scene, whose settled start is
+    read instead of relaxed again (packing.settle's ``reuse``).
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
     the stability limit). precision: 'float32', 'float64' or 'mixed' (float32
     arithmetic over float64 positions and densities: base.with_arithmetic).
