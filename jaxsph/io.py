@@ -100,6 +100,18 @@ def scene_attrs(scene) -> dict:
     return attrs
 
 
+#: What a frame must hold to restart a run from it.
+_RESTART_DATA = ("t", "step", "config", "dt_ratios", *FRAME_ARRAYS)
+
+
+def _complete_frames(f) -> int:
+    """How many frames of the open run file ``f`` hold everything a restart needs (0
+    where one of those datasets is missing)."""
+    if any(f"frames/{k}" not in f for k in _RESTART_DATA):
+        return 0
+    return min(f[f"frames/{k}"].shape[0] for k in _RESTART_DATA)
+
+
 def settled_start(path: str):
     """The settled start that the run file ``path`` records: (its settled_* attributes
     as a dict, the fluid's positions and densities in its first frame), or None where
@@ -109,10 +121,7 @@ def settled_start(path: str):
         with h5py.File(path, "r") as f:
             a = f.attrs
             fields = {k[len("settled_") :]: _plain(a[k]) for k in a if k.startswith("settled_")}
-            data = ("t", "step", "config", "dt_ratios", *FRAME_ARRAYS)
-            if (not fields or any(f"frames/{k}" not in f for k in data)
-                    or min(f[f"frames/{k}"].shape[0] for k in data) == 0
-                    or int(f["frames/step"][0]) != 0):  # fmt: skip
+            if not fields or _complete_frames(f) == 0 or int(f["frames/step"][0]) != 0:
                 return None
             fluid = f["particles/kind"][:] == 0
             return fields, f["frames/position"][0][fluid], f["frames/density"][0][fluid]
@@ -197,9 +206,8 @@ class Writer:
             raise ValueError(
                 f"{path} does not hold a run of this scene (particles or precision differ)"
             )
-        data = ("t", "step", "config", "dt_ratios", *FRAME_ARRAYS)
-        n = min(f[f"frames/{k}"].shape[0] for k in data)
-        for k in data:
+        n = _complete_frames(f)
+        for k in _RESTART_DATA:
             f[f"frames/{k}"].resize(n, axis=0)
         if n == 0:
             self._cut_front(0)

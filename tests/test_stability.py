@@ -125,24 +125,13 @@ def _logs_and_fails(*args, log=None, **kwargs):
     _unsettled()
 
 
-SETTLED_CASE = """
-[case]
-name = "still"
-length_scale = 0.146
-[tank]
-dim = 2
-length = 0.292
-height = 0.584
-[[fluid]]
-size = [0.292, 0.146]
-[resolution]
-particles = 4
-across = "length_scale"
-[time]
-t_end = 0.1
-[start]
-settle = true
-"""
+def _settled_case() -> str:
+    """The shipped still tank at 4 particles across its depth, started settled."""
+    from jaxsph import casefile
+
+    text = open(casefile.shipped()["hydrostatic_2d.toml"]).read()
+    assert "particles = 20" in text and "[start]" not in text
+    return text.replace("particles = 20", "particles = 4") + "\n[start]\nsettle = true\n"
 
 
 @pytest.mark.parametrize("quiet", [False, True])
@@ -157,7 +146,7 @@ def test_settle_prints_its_progress_unless_no_progress(monkeypatch, tmp_path, ca
 
     monkeypatch.setattr(packing, "_relax", _logs_and_fails)
     case = tmp_path / "still.toml"
-    case.write_text(SETTLED_CASE)
+    case.write_text(_settled_case())
     scene = ["hydrostatic", "--nx", "4", "--settle", "--t-end", "0.1"]
     main(["run"] + (scene if source == "options" else [str(case)])
          + ["--out", str(tmp_path / "x.h5")] + ["--no-progress"] * quiet)  # fmt: skip
