@@ -334,18 +334,20 @@ def _reflect_out_of_box(config: Config, x, v, lo, hi):
     return x, v
 
 
-def wall_coefficient(config: Config, wall_k, r2, q, is_wall):
+def wall_coefficient(config: Config, wall_k, r2, q, is_wall, *, beta: float | None = None):
     """Monaghan-Kajtar repulsion per pair as a coefficient of r_ak, (N, K) in 1/s^2.
 
     f_ak = (K / beta) r_ak / |r_ak|^2 W_MK(q) 2 m_k / (m_a + m_k), with equal fluid and
     wall masses so the mass factor is 1; the force is this coefficient times r_ak.
-    q = |r_ak| / h and W_MK reaches 2h, unless config.wall_reach sets a shorter
-    reach (then q is scaled so W_MK ends there). r2 (N, K) made safe by the caller
-    (no zeros), is_wall (N, K) bool.
+    beta: dx over the partners' spacing (default Config.wall_beta, the tank's wall
+    particles; 1 for an obstacle's). q = |r_ak| / h and W_MK reaches 2h, unless
+    config.wall_reach sets a shorter reach (then q is scaled so W_MK ends there). r2
+    (N, K) made safe by the caller (no zeros), is_wall (N, K) bool.
     """
     if config.wall_reach is not None:
         q = q * (2.0 * config.h / config.wall_reach)
-    return jnp.where(is_wall, wendland_wall(q) / r2, 0.0) * (wall_k / config.wall_beta)
+    beta = config.wall_beta if beta is None else beta
+    return jnp.where(is_wall, wendland_wall(q) / r2, 0.0) * (wall_k / beta)
 
 
 def wall_line(a, b, spacing: float) -> np.ndarray:

@@ -480,7 +480,7 @@ def _model(t: _Table):
         density_diffusion=_choice(DENSITY_DIFFUSION), continuity=_choice(CONTINUITY),
         obstacle=_choice(OBSTACLE), integrator=_choice(INTEGRATOR),
         artificial=_boolean, xsph=_boolean, les=_boolean, wall_friction=_boolean,
-        gravity=_boolean, wall_shear=_boolean,
+        gravity=_boolean, wall_shear=_boolean, obstacle_backstop=_boolean,
     )  # fmt: skip
     physics = {}
     for name, check in checks.items():

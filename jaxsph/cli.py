@@ -567,6 +567,7 @@ def settings_line(scene, *, t_end: float, save_every: float) -> str:
         f"save_every {save_every:g} s, {m.get('precision', scene.dtype)}, walls {m['walls']}, "
         f"wall_shear {c.physics.wall_shear}, continuity {c.physics.continuity}"
         f"{f', obstacle {c.physics.obstacle}' if c.n_solid else ''}"
+        f"{', obstacle_backstop' if c.n_solid and c.physics.obstacle_backstop else ''}"
         f"{f', integrator {c.physics.integrator}' if c.physics.integrator != 'pc' else ''}"
         f"{_settled(m)}; params: {prm}"
     )

@@ -303,7 +303,12 @@ def rates(
         c_visc, c_vel = _viscous(config, params, pairs, vr, rho_a, rho_b, nu_ab)
         if c_visc is not None:
             c_grad = c_grad + c_visc
-    acc = _pair_sum(pairs, v_ab, c_grad, c_vel)
+    c_r = None
+    if ph.obstacle_backstop and config.n_solid:
+        on_solid = pairs.valid & (table.index >= config.solid_start)
+        c_r = boundary.wall_coefficient(config, params.wall_k, pairs.r2, pairs.q, on_solid,
+                                        beta=1.0)  # fmt: skip
+    acc = _pair_sum(pairs, v_ab, c_grad, c_vel, c_r)
     if config.n_wall:
         r = table.wall_rows
         acc_w = wall_acceleration(config, params, x_a[r], v_a[r], rho_a[r],

@@ -112,6 +112,11 @@ class Physics:
         for 10 s (2D, nx = 10), which it does not with 'extrapolated'
         (docs/stability.md). Only
         scenes with obstacles compile either.
+    obstacle_backstop: the Monaghan-Kajtar backstop of the tank's walls (params.wall_k,
+        reaching Config.wall_reach: silent at the rest stand-off) from the obstacles'
+        particles too, with their spacing dx (beta = 1). Their pressure alone lets a
+        fluid particle onto a face at rest, and the settled start stalls there
+        (docs/stability.md); off by default. Only scenes with obstacles compile it.
     integrator: how a time step combines its two rate evaluations (integrate.pc_step):
         'pc', the paper's predictor-corrector (Monaghan 1989), which is the explicit
         midpoint rule, or 'verlet', a position-Verlet step built from the same two
@@ -134,6 +139,7 @@ class Physics:
     density_diffusion: str = "none"
     continuity: str = "particle"
     obstacle: str = "summation"
+    obstacle_backstop: bool = False
     integrator: str = "pc"
 
     def __post_init__(self):

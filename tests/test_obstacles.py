@@ -170,6 +170,26 @@ def test_settled_water_around_a_box_stays_at_rest_for_10_s_in_xsph():
 
 
 @pytest.mark.slow
+def test_with_the_backstop_a_box_packing_that_stalled_settles_and_stays_at_rest():
+    """Seed 1 of the box tank (nx = 10) does not settle without Physics.obstacle_backstop:
+    a particle ends on the box's downstream face, where the reflection out of the box
+    stalls the relaxation (docs/stability.md). With the backstop it settles (56,100
+    iterations on the project's CPU), and the float64 `xsph` tank then stays at rest for
+    10 s, its bed pressure fixed (4.97e-7 sqrt(g H0) at most in the matrix)."""
+    from jaxsph.stability import BOX, V_BAR, run_case
+
+    scene = {"obstacles": BOX, "settle": True, "settle_seed": 1,
+             "physics_overrides": {"obstacle_backstop": True}}  # fmt: skip
+    row = run_case(dict(kind="still", dim=2, nx=10, model="xsph", precision="float64",
+                        t_end=10.0, scene=scene), frame_every=0.5)  # fmt: skip
+    assert row["error"] is None
+    assert row["max_v"] < 0.01 * V_BAR, row["vmax_over_sqrt_gH0"]
+    p_bed = np.asarray(row["bed_pressure_over_rho_g_H0"])
+    assert np.ptp(p_bed) < 1e-4 and np.all(np.abs(p_bed - 1.0) < 0.05)
+    assert row["outside_max"] == 0
+
+
+@pytest.mark.slow
 def test_the_box_by_summation_adds_no_growing_mode_where_the_extrapolation_does():
     """`sph` at rest has no dissipation in its linearisation (the artificial viscosity
     acts on approaching pairs only), so its settled tank is an inviscid system about a
@@ -258,3 +278,43 @@ def test_a_box_dry_at_the_start_reads_rho0_when_the_lattice_around_it_fills():
     with jax.enable_x64(True):
         sc, density = _summation_box(state_for_offsets=_dry)
         np.testing.assert_allclose(density(sc.state), sc.config.rho0, rtol=1e-12)
+
+
+def test_the_obstacle_backstop_is_monaghan_kajtars_force_within_its_reach():
+    """Physics.obstacle_backstop (a case file's model.physics.obstacle_backstop) adds to
+    each fluid particle K sum_k r_ak / r_ak^2 W_MK(2 r_ak / reach) over the box's
+    particles (spaced dx, so beta = 1) nearer than Config.wall_reach, the tank walls'
+    backstop: silent on the lattice, whose fluid stands a reach (dx) from the box's
+    particles; a particle moved to 0.3 dx from the box's face (0.8 dx from its outer
+    layer) is pushed out of the box by the analytic force, and no other particle moves."""
+    from jaxsph.integrate import neighbor_table
+    from jaxsph.physics import rates
+
+    def w_mk(q):  # Monaghan & Kajtar (2009), written out here
+        return 1.77 / 32.0 * (1.0 + 2.5 * q + 2.0 * q**2) * max(2.0 - q, 0.0) ** 5
+
+    with jax.enable_x64(True):
+        physics = "\n[model.physics]\nobstacle_backstop = true\n"
+        on = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML + physics).scene()
+        off = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML).scene()
+        c = on.config
+        assert c.physics.obstacle_backstop and not off.config.physics.obstacle_backstop
+        assert np.isclose(c.wall_reach, c.dx)
+
+        def acc(sc, state):
+            table = neighbor_table(sc.config, state, sc.walls)
+            return np.asarray(rates(sc.config, sc.params, state, sc.walls, table).velocity)
+
+        np.testing.assert_allclose(acc(on, on.state), acc(off, off.state), rtol=0, atol=1e-12)
+        x = np.array(on.state.position)
+        i = int(np.argmin(np.linalg.norm(x - np.array([7.5, 2.5]) * c.dx, axis=1)))
+        assert np.allclose(x[i] / c.dx, [7.5, 2.5])  # the box's face is at x = 8 dx
+        x[i, 0] = 7.7 * c.dx
+        moved = on.state._replace(position=jax.numpy.asarray(x))
+        extra = acc(on, moved) - acc(off, moved)
+        k = float(on.params.wall_k)
+        expected = -k / (0.8 * c.dx) * w_mk(2.0 * 0.8)  # from the particle at 8.5 dx
+        np.testing.assert_allclose(extra[i], [expected, 0.0], rtol=1e-9, atol=1e-9)
+        assert expected < 0.0  # out of the box
+        others = np.delete(extra, i, axis=0)
+        np.testing.assert_allclose(others, 0.0, atol=1e-12)
