@@ -58,9 +58,12 @@ def test_still_water_around_an_obstacle_stays_at_rest(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_surge_does_not_enter_an_obstacle():
+@pytest.mark.parametrize("backstop", [False, True])
+def test_a_surge_does_not_enter_an_obstacle(backstop):
     box = "\n[[obstacle]]\nposition = [0.365, 0.0]\nsize = [0.0438, 0.073]\n"
-    scene = _case("dam_break_2d.toml", particles=10, extra=box).scene()
+    physics = "\n[model.physics]\nobstacle_backstop = true\n" if backstop else ""
+    scene = _case("dam_break_2d.toml", particles=10, extra=box + physics).scene()
+    assert scene.config.physics.obstacle_backstop is backstop
     res = simulate(scene, t_end=0.4, save_every=0.05, keep_frames=True)
     lo, hi = np.array([0.365, 0.0]), np.array([0.365 + 0.0438, 0.073])
     for f in res.frames:
