@@ -304,17 +304,21 @@ def test_the_obstacle_backstop_is_monaghan_kajtars_force_within_its_reach():
         assert c.physics.obstacle_backstop and not off.config.physics.obstacle_backstop
         assert np.isclose(c.wall_reach, c.dx)
 
-        def acc(sc, state):
-            table = neighbor_table(sc.config, state, sc.walls)
-            return np.asarray(rates(sc.config, sc.params, state, sc.walls, table).velocity)
+        def acc_of(sc):
+            def f(state):
+                table = neighbor_table(sc.config, state, sc.walls)
+                return rates(sc.config, sc.params, state, sc.walls, table).velocity
 
-        np.testing.assert_allclose(acc(on, on.state), acc(off, off.state), rtol=0, atol=1e-12)
+            return jax.jit(f)
+
+        acc_on, acc_off = acc_of(on), acc_of(off)
+        np.testing.assert_allclose(acc_on(on.state), acc_off(off.state), rtol=0, atol=1e-12)
         x = np.array(on.state.position)
         i = int(np.argmin(np.linalg.norm(x - np.array([7.5, 2.5]) * c.dx, axis=1)))
         assert np.allclose(x[i] / c.dx, [7.5, 2.5])  # the box's face is at x = 8 dx
         x[i, 0] = 7.7 * c.dx
         moved = on.state._replace(position=jax.numpy.asarray(x))
-        extra = acc(on, moved) - acc(off, moved)
+        extra = np.asarray(acc_on(moved)) - np.asarray(acc_off(moved))
         k = float(on.params.wall_k)
         expected = -k / (0.8 * c.dx) * w_mk(2.0 * 0.8)  # from the particle at 8.5 dx
         np.testing.assert_allclose(extra[i], [expected, 0.0], rtol=1e-9, atol=1e-9)
