@@ -117,6 +117,19 @@ def _front_options(p):
     )
 
 
+# The options of --method gradient's descent, with their defaults; the scan takes no
+# steps, so cmd_fit refuses any of them set to another value beside it.
+GRADIENT_DEFAULTS = {
+    "iterations": 15,
+    "learning_rate": 0.3,
+    "decay": 0.1,
+    "joint_t0": False,
+    "smooth": 0.0,
+    "nodes": 3,
+    "estimator": "ad",
+    "ad_mode": "reverse",
+}
+
 _DEFAULTS_NOTE = (
     "Defaults suit gradients: float64 and nx 10 (jaxsph run defaults to float32 and nx 20)."
 )
@@ -134,9 +147,11 @@ def build_parser():
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     f = sub.add_parser(
         "fit",
-        help="fit parameters by gradient descent (the default subcommand)",
-        description="Fit C_S (and eps, t0) to a surge front by gradient descent through "
-        "the simulation. " + _DEFAULTS_NOTE,
+        help="fit C_S +- sigma and t0 +- sigma to the data (the default subcommand)",
+        description="Fit C_S and the gate delay t0 to surge-front (and height, gauge) "
+        "data: by default an ensemble likelihood scanned over a C_S grid, which gives "
+        "C_S +- sigma and t0 +- sigma; with --method gradient, gradient steps through "
+        "the simulation (which can fit eps too). " + _DEFAULTS_NOTE,
     )
     _common(f)
     f.add_argument(
@@ -170,58 +185,63 @@ def build_parser():
     f.add_argument(
         "--iterations",
         type=_count("iterations", minimum=0),
-        default=15,
+        default=GRADIENT_DEFAULTS["iterations"],
         metavar="N",
-        help="gradient steps (0: evaluate the starting point only)",
+        help="--method gradient: gradient steps (0: evaluate the starting point only)",
     )
     f.add_argument(
         "--learning-rate",
         type=_positive("learning-rate"),
-        default=0.3,
+        default=GRADIENT_DEFAULTS["learning_rate"],
         metavar="LR",
-        help="first step size (Adam, cosine decay), in units of each parameter's scale: "
-        + ", ".join(f"{v:g} for {k}" for k, v in SCALES.items()),
+        help="--method gradient: first step size (Adam, cosine decay), in units of each "
+        "parameter's scale: " + ", ".join(f"{v:g} for {k}" for k, v in SCALES.items()),
     )
     f.add_argument(
         "--decay",
         type=_positive("decay"),
-        default=0.1,
+        default=GRADIENT_DEFAULTS["decay"],
         metavar="F",
-        help="final step size as a fraction of --learning-rate (cosine decay; 1 = fixed)",
+        help="--method gradient: final step size as a fraction of --learning-rate (cosine "
+        "decay; 1 = fixed)",
     )
     f.add_argument(
         "--joint-t0",
         action="store_true",
-        help="take gradient steps in t0 too, instead of using the best t0 for each C_S",
+        help="--method gradient: take gradient steps in t0 too, instead of using the best "
+        "t0 for each C_S",
     )
     f.add_argument(
         "--smooth",
         type=_nonneg("smooth"),
-        default=0.0,
+        default=GRADIENT_DEFAULTS["smooth"],
         metavar="DC_S",
-        help="follow the loss smoothed over C_S +- this (Gaussian), from an ensemble",
+        help="--method gradient: follow the loss smoothed over C_S +- this (Gaussian), from "
+        "an ensemble",
     )
     f.add_argument(
         "--nodes",
         type=_count("nodes", minimum=1),
-        default=3,
+        default=GRADIENT_DEFAULTS["nodes"],
         metavar="K",
-        help="Gauss-Hermite nodes: runs per iteration that estimate the smoothed gradient "
-        "(with --smooth; 3 nodes make it a central difference over +-sqrt(3) DC_S)",
+        help="--method gradient: Gauss-Hermite nodes, runs per iteration that estimate the "
+        "smoothed gradient (with --smooth; 3 nodes make it a central difference over "
+        "+-sqrt(3) DC_S)",
     )
     f.add_argument(
         "--estimator",
-        default="ad",
+        default=GRADIENT_DEFAULTS["estimator"],
         choices=("ad", "values"),
-        help="smoothed gradient from the members' reverse-mode gradients (ad) or from "
-        "their losses alone (values: forward runs, C_S only, robust to fine roughness)",
+        help="--method gradient: smoothed gradient from the members' reverse-mode gradients "
+        "(ad) or from their losses alone (values: forward runs, C_S only, robust to fine "
+        "roughness)",
     )
     f.add_argument(
         "--ad-mode",
-        default="reverse",
+        default=GRADIENT_DEFAULTS["ad_mode"],
         choices=("reverse", "forward"),
-        help="derivatives by reverse mode (jax.grad, default) or forward mode (one JVP "
-        "per gradient variable: the same numbers, about half the time for C_S alone)",
+        help="--method gradient: derivatives by reverse mode (jax.grad, default) or forward "
+        "mode (one JVP per gradient variable: the same numbers, about half the time for C_S alone)",
     )
     f.add_argument(
         "--synthetic",
@@ -636,6 +656,13 @@ def cmd_fit(a) -> int:
             "--init-cs 0 is a stationary point (nu_t ~ C_S^2, and the smoothed loss is even "
             "in C_S): start above 0"
         )
+    if a.method == "scan":
+        for k, default in GRADIENT_DEFAULTS.items():
+            if getattr(a, k) != default:
+                raise UsageError(
+                    f"--{k.replace('_', '-')} sets the gradient steps, and --method scan "
+                    "takes none: drop it, or add --method gradient"
+                )
     _check_outputs(a)
     if a.values is not None and a.method != "scan":
         raise UsageError("--values is the scan's grid of C_S: it needs --method scan")

@@ -59,6 +59,8 @@ CASES = [
     (RUN + ["--integrator", "euler"], "--integrator: invalid choice: 'euler'"),
     (FIT + ["--nodes", "0"], "nodes must be at least 1, not 0"),
     (FIT + ["--decay", "2"], "--decay must be at most 1"),
+    (FIT + ["--iterations", "5"], "--iterations sets the gradient steps, and --method scan"),
+    (FIT + ["--ad-mode", "forward"], "--ad-mode sets the gradient steps, and --method scan"),
     (FIT + ["--init-cs", "0.9"], "--init-cs 0.9 is outside [0.0, 0.4]"),
     (FIT + ["--tau", "0"], "tau must be positive, not 0"),
     (FIT + ["--t-min", "10"], "fewer than two data points"),
