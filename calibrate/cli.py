@@ -131,7 +131,7 @@ GRADIENT_DEFAULTS = {
 }
 
 _DEFAULTS_NOTE = (
-    "Defaults suit gradients: float64 and nx 10 (jaxsph run defaults to float32 and nx 20)."
+    "Defaults suit a fit: float64 and nx 10 (jaxsph run defaults to float32 and nx 20)."
 )
 
 
