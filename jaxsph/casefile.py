@@ -16,6 +16,7 @@ import dataclasses
 import math
 import os
 import re
+import tomllib
 
 from jaxsph.scenes.base import PRECISIONS, with_arithmetic
 from jaxsph.scenes.tank import FACES, FACES_2D, Block, BoxError, lattice_block, snap
@@ -267,10 +268,6 @@ def load(path: str) -> Case:
 
 def loads(text: str, *, source: str = "<case>") -> Case:
     """Check the case file ``text``; ``source`` names it in error messages."""
-    try:
-        import tomllib
-    except ImportError:  # Python 3.10
-        raise CaseError(f"{source}: case files need Python 3.11 or later (tomllib)") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -629,7 +629,6 @@ def _resume_args(a) -> str:
 def run(a) -> int:
     from jaxsph import io
     from jaxsph.driver import SimulationError, simulate
-    from jaxsph.integrate import LIMITS
 
     if a.resume is not None:
         a.out = _resume_args(a)
@@ -667,10 +666,6 @@ def run(a) -> int:
             log=lambda s: print(s, file=sys.stderr),
             start=start,
         )
-        writer.set_attrs(
-            n_steps=res.n_steps, t_end=res.t_end, compile_s=res.compile_s, run_s=res.run_s,
-            **{f"dt_over_{k}_limit": float(r) for k, r in zip(LIMITS, res.dt_ratios, strict=True)},
-        )  # fmt: skip
     except SimulationError as e:
         print(f"jaxsph: {e}; {a.out} holds every frame before it", file=sys.stderr)
         return EXIT_FAILED

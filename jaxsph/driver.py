@@ -255,7 +255,8 @@ def simulate(
     """Run ``scene`` to ``t_end`` (rounded up to whole chunks of ``save_every``).
 
     writer: an io.Writer that receives the front and the gauges (scene.gauges, at the
-    front's times: RunResult.gauges) after every chunk and a frame every ``save_every``;
+    front's times: RunResult.gauges) after every chunk and a frame every ``save_every``,
+    and at the end the attributes n_steps, t_end, compile_s, run_s and dt_over_*_limit;
     keep_frames: also keep those frames in memory (RunResult.frames: dicts of t and
     fluid position, velocity, density as numpy arrays), for notebooks.
     start: go on from a Restart (a frame of an earlier run of the same scene with the
@@ -406,6 +407,11 @@ def simulate(
     finally:
         if bar is not None:
             bar.close()
+    if writer is not None:
+        ratios = {f"dt_over_{k}_limit": float(r)
+                  for k, r in zip(integrate.LIMITS, worst, strict=True)}  # fmt: skip
+        writer.set_attrs(n_steps=step, t_end=step * config.dt, compile_s=timing["compile"],
+                         run_s=timing["run"], **ratios)  # fmt: skip
     return RunResult(
         scene=dataclasses.replace(scene, config=config),
         state=state,

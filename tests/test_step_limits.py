@@ -8,7 +8,7 @@ import pytest
 from jaxsph import integrate
 from jaxsph.driver import simulate
 from jaxsph.physics import eddy_viscosity_field, pair_speed, rates
-from jaxsph.scenes import dam_break, fluid_blob
+from jaxsph.scenes import dam_break, fluid_blob, hydrostatic
 
 
 def test_step_ratios_equal_brute_force_on_a_random_blob():
@@ -59,3 +59,24 @@ def test_a_run_past_the_acoustic_limit_says_so():
     assert res.dt_ratios[0] > 1.0
     said = [m for m in res.log if "breaks the acoustic step limit" in m]
     assert len(said) == 1, res.log  # said once, when it first happens
+
+
+def test_a_run_from_python_writes_its_step_count_and_step_ratios(tmp_path):
+    import jaxsph
+
+    # Still water: the acoustic ratio is dt c0 / (0.3 h) up to the pair speed of
+    # velocities near zero, so the file must hold that value, not a default.
+    sc = hydrostatic(nx=6, precision="float64")
+    c = sc.config
+    path = str(tmp_path / "still.h5")
+    writer = jaxsph.Writer(path, scene=sc)
+    res = simulate(sc, t_end=0.02, save_every=0.01, writer=writer)
+    writer.close()
+    attrs = jaxsph.read(path).attrs
+    assert attrs["n_steps"] == res.n_steps == round(0.02 / c.dt)
+    assert attrs["t_end"] == pytest.approx(0.02, rel=1e-12)
+    rest = c.dt * c.c0 / (0.3 * c.h)
+    assert attrs["dt_over_acoustic_limit"] == pytest.approx(rest, rel=1e-3)
+    for k, r in zip(integrate.LIMITS, res.dt_ratios, strict=True):
+        assert attrs[f"dt_over_{k}_limit"] == float(r)
+    assert attrs["run_s"] > 0 and attrs["compile_s"] >= 0

@@ -27,9 +27,9 @@ CELL_REACH = {2: 2, 3: 1}
 WALL_K_OVER_C2 = 0.0075
 #: [decision] The default dt is the paper's 1e-4 s or this fraction of the limit at rest
 #: (integrate.stable_dt), whichever is smaller. The paper's dt is 0.84 of that limit on
-#: its own case (nx = 20), and its flow reaches 1.06 of the acoustic limit at the
-#: far-wall impact in 2D (`les`, t = 0.30 s; 0.85-0.94 before and after) and 0.99 in
-#: the 3D slab; finer cases keep its margin (2D nx = 40: dt 5.06e-5 s, at most 1.08 at
+#: its own case (nx = 20), and its flow breaks the acoustic limit near the far-wall
+#: impact in `les` (1.24 of it in 2D, float32, to 0.3 s; 1.06-1.07 in the 3D slab:
+#: docs/physics.md); finer cases keep its margin (2D nx = 40: dt 5.06e-5 s, at most 1.08 at
 #: the impact). The earlier 0.999 broke the limit from the first steps at nx = 40
 #: (dt / limit up to 1.31 by t = 0.6 s, `les` and `sph`).
 DT_FRACTION = 0.85
