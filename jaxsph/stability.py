@@ -185,6 +185,9 @@ class _TimedWriter:
     def add_front(self, *args, **kw) -> None:
         self.writer.add_front(*args, **kw)
 
+    def set_attrs(self, **attrs) -> None:
+        self.writer.set_attrs(**attrs)
+
     def add_frame(self, *args, **kw) -> None:
         self.writer.add_frame(*args, **kw)
         self.count()

@@ -116,7 +116,10 @@ class Physics:
         reaching Config.wall_reach: silent at the rest stand-off) from the obstacles'
         particles too, with their spacing dx (beta = 1). Their pressure alone lets a
         fluid particle onto a face at rest, and the settled start stalls there
-        (docs/stability.md); off by default. Only scenes with obstacles compile it.
+        (docs/stability.md). On by default: with it every box packing tried settles,
+        and MARIN's dam break reads the same heights (to 0.006 m) and the same impact
+        pressures on the box (docs/validation.md). Only scenes with obstacles compile
+        it.
     integrator: how a time step combines its two rate evaluations (integrate.pc_step):
         'pc', the paper's predictor-corrector (Monaghan 1989), which is the explicit
         midpoint rule, or 'verlet', a position-Verlet step built from the same two
@@ -139,7 +142,7 @@ class Physics:
     density_diffusion: str = "none"
     continuity: str = "particle"
     obstacle: str = "summation"
-    obstacle_backstop: bool = False
+    obstacle_backstop: bool = True
     integrator: str = "pc"
 
     def __post_init__(self):

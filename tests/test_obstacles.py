@@ -61,7 +61,7 @@ def test_still_water_around_an_obstacle_stays_at_rest(tmp_path):
 @pytest.mark.parametrize("backstop", [False, True])
 def test_a_surge_does_not_enter_an_obstacle(backstop):
     box = "\n[[obstacle]]\nposition = [0.365, 0.0]\nsize = [0.0438, 0.073]\n"
-    physics = "\n[model.physics]\nobstacle_backstop = true\n" if backstop else ""
+    physics = f"\n[model.physics]\nobstacle_backstop = {str(backstop).lower()}\n"
     scene = _case("dam_break_2d.toml", particles=10, extra=box + physics).scene()
     assert scene.config.physics.obstacle_backstop is backstop
     res = simulate(scene, t_end=0.4, save_every=0.05, keep_frames=True)
@@ -152,7 +152,8 @@ def test_a_float32_particle_on_a_side_wall_is_inside_and_one_step_beyond_is_not(
 @pytest.mark.slow
 def test_settled_water_around_a_box_stays_at_rest_for_10_s_in_xsph():
     """The settled tank with the box, float64, for 10 s of the paper's `xsph` equations,
-    with the obstacle's density by summation (the default): max |v| stays below the
+    with the obstacle's density by summation (the default) and without the backstop
+    (seed 0 settles without it; with it, the matrix's rows): max |v| stays below the
     matrix's bar (docs/stability.md, `--box`) and the bed pressure does not move. With
     the extrapolated pressure the same tank reached 9.3 sqrt(g H0)
     (docs/stability_box.json); by summation it stays below 4e-7, and its bed pressure
@@ -163,7 +164,8 @@ def test_settled_water_around_a_box_stays_at_rest_for_10_s_in_xsph():
     from jaxsph.stability import BOX, V_BAR, run_case
 
     row = run_case(dict(kind="still", dim=2, nx=10, model="xsph", precision="float64",
-                        t_end=10.0, scene={"obstacles": BOX, "settle": True}),
+                        t_end=10.0, scene={"obstacles": BOX, "settle": True,
+                                           "physics_overrides": {"obstacle_backstop": False}}),
                    frame_every=0.5)  # fmt: skip
     assert row["error"] is None
     assert row["max_v"] < 0.01 * V_BAR, row["vmax_over_sqrt_gH0"]
@@ -201,12 +203,15 @@ def test_the_box_by_summation_adds_no_growing_mode_where_the_extrapolation_does(
     packing the fastest mode grew at 7e-13/s, rounding; on the packing that seed 0
     settles to on the project's CPU now (docs/stability.md) two modes of 23 rad/s grow
     at 0.0017/s. The extrapolated pressure makes one grow at 3.5-5.7/s, an e-folding
-    every 0.2-0.3 s."""
+    every 0.2-0.3 s. Both without Physics.obstacle_backstop, whose stiffness would add
+    to the box's."""
     from jaxsph.stability import BOX, linear_rows
 
-    scene = {"obstacles": BOX, "settle": True, "settle_seed": 0}
+    scene = {"obstacles": BOX, "settle": True, "settle_seed": 0,
+             "physics_overrides": {"obstacle_backstop": False}}  # fmt: skip
     (energy,) = linear_rows(nx=(10,), models=("sph",), scene=scene)
-    adami_scene = {**scene, "physics_overrides": {"obstacle": "extrapolated"}}
+    adami_scene = {**scene, "physics_overrides": {"obstacle": "extrapolated",
+                                                  "obstacle_backstop": False}}  # fmt: skip
     (adami,) = linear_rows(nx=(10,), models=("sph",), scene=adami_scene)
     assert energy["residual"] < 1e-5 and adami["residual"] < 1e-5  # both start at rest
     assert energy["growth"] < 0.01, energy
@@ -297,9 +302,9 @@ def test_the_obstacle_backstop_is_monaghan_kajtars_force_within_its_reach():
         return 1.77 / 32.0 * (1.0 + 2.5 * q + 2.0 * q**2) * max(2.0 - q, 0.0) ** 5
 
     with jax.enable_x64(True):
-        physics = "\n[model.physics]\nobstacle_backstop = true\n"
-        on = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML + physics).scene()
-        off = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML).scene()
+        physics = "\n[model.physics]\nobstacle_backstop = false\n"
+        on = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML).scene()  # the default
+        off = _case("hydrostatic_2d.toml", particles=10, extra=BOX_TOML + physics).scene()
         c = on.config
         assert c.physics.obstacle_backstop and not off.config.physics.obstacle_backstop
         assert np.isclose(c.wall_reach, c.dx)
