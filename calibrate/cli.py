@@ -770,6 +770,7 @@ def cmd_fit(a) -> int:
             "cs_std": num(unc.cs_std) if unc else None,
             "cs_laplace": num(est.cs_laplace) if est else None,
             "cs_mc": num(est.cs_mc) if est else None,
+            "t0_mc": num(est.t0_mc) if est else None,
             "birge": num(est.birge) if est else None,
             "method": a.method,
             "t0_std": num(unc.t0_std) if unc else None,
@@ -890,7 +891,8 @@ def _fit_joint(a, names) -> int:
           f"Carlo)   from {int(e.used.sum())} of {len(e.used)} points of the summed "
           f"profile; Laplace sigma {e.cs_laplace:.4f}   ({seconds:.1f} s)")  # fmt: skip
     for pb, ek in zip(problems, est, strict=True):
-        print(f"  t0 {pb.data.name}: {1e3 * ek.t0:.2f} +- {1e3 * ek.t0_std:.2f} ms   corr "
+        print(f"  t0 {pb.data.name}: {1e3 * ek.t0:.2f} +- {1e3 * ek.t0_std:.2f} +- "
+              f"{1e3 * ek.t0_mc:.2f} (Monte Carlo) ms   corr "
               f"with C_S {ek.corr:+.2f}   chi^2 / dof {ek.birge:.1f}"
               + (" (its NLL divided by it)" if ek.birge > 1 else ""))  # fmt: skip
     if widening is not None:
@@ -907,6 +909,7 @@ def _fit_joint(a, names) -> int:
         {"cs": e.cs, "cs_std": e.cs_std, "cs_laplace": e.cs_laplace, "cs_mc": e.cs_mc,
          "t0": {pb.data.name: ek.t0 for pb, ek in zip(problems, est, strict=True)},
          "t0_std": {pb.data.name: ek.t0_std for pb, ek in zip(problems, est, strict=True)},
+         "t0_mc": {pb.data.name: ek.t0_mc for pb, ek in zip(problems, est, strict=True)},
          "corr_cs_t0": {pb.data.name: ek.corr for pb, ek in zip(problems, est, strict=True)},
          "birge": {pb.data.name: ek.birge for pb, ek in zip(problems, est, strict=True)},
          "cs_widening": None if widening is None else float(widening[0]),
@@ -1034,7 +1037,8 @@ def _uncertainty_report(
                         float("nan"))  # fmt: skip
         print(f"C_S = {e.cs:.4f} +- {e.cs_std:.4f} (profile likelihood) +- {e.cs_mc:.4f} "
               f"(Monte Carlo, {pb.members} members)   t0 = {1e3 * e.t0:.2f} +- "
-              f"{1e3 * e.t0_std:.2f} ms   corr {e.corr:+.2f}")  # fmt: skip
+              f"{1e3 * e.t0_std:.2f} (profile likelihood) +- {1e3 * e.t0_mc:.2f} (Monte "
+              f"Carlo) ms   corr {e.corr:+.2f}")  # fmt: skip
         print(f"  from {int(e.used.sum())} of {len(e.used)} scan points (NLL scatter "
               f"{e.residual_sd:.2f} about a degree-{e.degree} fit); Laplace sigma at its "
               f"minimum {e.cs_laplace:.4f}")  # fmt: skip

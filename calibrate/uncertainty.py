@@ -505,7 +505,9 @@ class ScanEstimate(NamedTuple):
     polynomial; residual_sd: the scan's scatter about it (NLL units); used: the fitted
     points (mask over the scan); at_edge: the smoothed minimum is on the edge of the
     fitted points, so it may lie beyond the scan. birge: the Birge ratio the NLL was
-    divided by (birge_ratio; 1 where the model fits within its errors)."""
+    divided by (birge_ratio; 1 where the model fits within its errors). t0_mc: the
+    Monte-Carlo error of t0, cs_mc carried along the profiled t0 (where C_S and t0
+    correlate, a new seed moves both)."""
 
     cs: float
     cs_std: float
@@ -519,6 +521,7 @@ class ScanEstimate(NamedTuple):
     used: np.ndarray
     at_edge: bool
     birge: float = 1.0
+    t0_mc: float = 0.0
 
 
 #: NLL rise (above the fitted points' lowest) at which scan_estimate's fit weighs a
@@ -602,6 +605,9 @@ def scan_estimate(
     mc = float(np.std(draws, ddof=1)) if len(draws) > 1 else 0.0
     tfit = np.polynomial.Polynomial.fit(cu, t0[used], min(2, len(cu) - 1))
     tg = np.clip(tfit(g), t0[used].min(), t0[used].max())
+    # A new seed moves C_S along the profile's ridge, and t0 with it.
+    t_draws = np.interp(draws, g, tg)
+    t_mc = float(np.std(t_draws, ddof=1)) if len(draws) > 1 else 0.0
     kg = np.interp(g, cu, kt[used])
     t_mu = float(np.sum(w * tg))
     cond = np.where(kg > 0, 1.0 / np.where(kg > 0, kg, 1.0), np.nan)
@@ -612,4 +618,4 @@ def scan_estimate(
     edge = k in (0, len(g) - 1)
     t_cs = float(np.interp(cs, g, tg))
     return ScanEstimate(cs, sd, lap, mc, t_cs, t_sd, corr, degree, rsd,
-                        used[np.argsort(order)], edge, b)  # fmt: skip
+                        used[np.argsort(order)], edge, b, t_mc)  # fmt: skip

@@ -405,8 +405,9 @@ def test_a_scan_past_the_bound_of_c_s_refines_where_its_profile_turns():
 def test_scan_estimate_of_a_noisy_quadratic_profile_and_its_monte_carlo_error():
     """NLL = (c - 0.15)^2 / (2 0.02^2) + noise of sd 1, t0*(c) = 5 ms - 0.05 (c - 0.15)
     with d2 NLL / dt0^2 = 1e7: the Gaussian's moments, t0_std^2 = 1/k0 + 0.05^2 0.02^2,
-    corr = -0.05 * 0.02 / t0_std; and the reported Monte-Carlo error is the estimates'
-    actual scatter over 40 draws of the noise (within 35 %)."""
+    corr = -0.05 * 0.02 / t0_std; and the reported Monte-Carlo errors of C_S and of t0
+    (which moves with it along t0*) are the estimates' actual scatter over 40 draws of
+    the noise (within 35 %)."""
     from calibrate.uncertainty import scan_estimate
 
     c = np.linspace(0.09, 0.21, 13)
@@ -420,8 +421,12 @@ def test_scan_estimate_of_a_noisy_quadratic_profile_and_its_monte_carlo_error():
     mc = np.median([e.cs_mc for e in est])
     assert abs(cs.mean() - 0.15) < 3 * cs.std() / np.sqrt(len(cs))
     assert cs.std() == pytest.approx(mc, rel=0.35)
+    t_mc = np.median([e.t0_mc for e in est])
+    assert np.std([e.t0 for e in est]) == pytest.approx(t_mc, rel=0.35)
+    assert t_mc == pytest.approx(0.05 * mc, rel=0.1)  # |dt0*/dc| = 0.05
     noiseless = scan_estimate(_profile(c, (c - 0.15) ** 2 / (2 * 0.02**2), t0, 1e7))
     assert noiseless.cs == pytest.approx(0.15, abs=1e-4) and noiseless.cs_mc < 1e-9
+    assert noiseless.t0_mc < 1e-9
     assert noiseless.cs_std == pytest.approx(0.02, rel=0.02)  # cut at +-3 sigma: 0.0197
     assert noiseless.cs_laplace == pytest.approx(0.02, rel=1e-3)
     want_t = np.sqrt(1e-7 + (0.05 * 0.02) ** 2)
