@@ -17,6 +17,8 @@ Each case runs the forward driver (jaxsph.driver.simulate) with a frame every
 Every case is a row of a JSON file, rewritten after each case, and of a Markdown
 table; an interrupted matrix keeps the rows it finished. Rows that raise
 SimulationError are rows too (their ``error`` says where the run stopped).
+``--glance FILES`` runs nothing: it prints the settled still tanks of row files as
+the tables at a glance of docs/stability.md (glance_markdown).
 
 With ``--runs DIR`` each case also writes its frames into its own HDF5 file in DIR
 (case_path: a name that says the case, and a hash of all of it) as it runs, and the
@@ -399,6 +401,139 @@ def linear_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The tables of glance_markdown: a scheme (Physics.integrator, Physics.continuity)
+#: and its title. `sph` has no XSPH, so its cells of the last are "-".
+GLANCE = ((("pc", "particle"), "The paper's step (`pc`) and continuity"),
+          (("verlet", "particle"), "`--integrator verlet`"),
+          (("verlet", "xsph"), "`--integrator verlet --continuity xsph`"))  # fmt: skip
+
+
+def _glance_key(row: dict):
+    """(dim, nx, precision, scheme, model, seed) of a settled still tank run for 10 s or
+    more with no override beyond the scheme, or None for any other row (a box, the
+    stabilisers, another dt, Params or another Physics override)."""
+    sc = row.get("scene", {})
+    plain = not (sc.get("stabilise") or sc.get("dt") or sc.get("obstacles") or sc.get("params"))
+    if (row.get("kind") != "still" or not sc.get("settle") or not plain
+            or set(sc.get("physics_overrides", {})) - {"integrator", "continuity"}
+            or row.get("t_end", 0) < 10):  # fmt: skip
+        return None
+    # The Physics the row ran, or (a row stopped before it) its overrides; a row older
+    # than a Physics field ran that field's default, the paper's.
+    ph = row.get("physics", sc.get("physics_overrides", {}))
+    scheme = (ph.get("integrator", "pc"), ph.get("continuity", "particle"))
+    return (row["dim"], row["nx"], row["precision"], scheme,
+            row["model"], sc.get("settle_seed", 0))  # fmt: skip
+
+
+def _sci(x: float) -> str:
+    """x to two figures, 2.2e-7 rather than 2.2e-07 ("stopped" for a row without one)."""
+    if not math.isfinite(x):
+        return "stopped"
+    m, e = f"{x:.1e}".split("e")
+    return f"{m}e{int(e)}"
+
+
+def _glance_cell(rows: list[dict]) -> str:
+    """One cell of glance_markdown from the rows of one tank, precision, scheme and
+    model: seed 0's max |v| / sqrt(g H0) over 10 s (**no** with the bars it failed: v
+    the velocity, p the bed pressure, out a particle outside; a time in brackets where
+    it stopped early), seed 0's longest run past 10 s if there is one, then the range
+    and the failures of the other seeds."""
+
+    def ran(r):
+        return r.get("stopped_at", r["t"][-1] if r.get("t") else 0.0)
+
+    def bars(r):
+        if "max_v" not in r:
+            return ["stopped"]
+        return [name for name, bad in (("v", r["max_v"] >= V_BAR),
+                                       ("p", r["max_bed_pressure_error"] >= P_BAR),
+                                       ("out", r["outside_max"] > 0)) if bad]  # fmt: skip
+
+    def one(r):
+        if "max_v" not in r:
+            return f"stopped at {ran(r):g} s **no**" if r.get("t") else "stopped **no**"
+        txt = _sci(r["max_v"]) + (f" **no**: {', '.join(bars(r))}" if bars(r) else "")
+        return txt + ("" if ran(r) >= r["t_end"] - 1e-9 else f" (stopped at {ran(r):g} s)")
+
+    def furthest(rs):
+        return max(reversed(rs), key=ran) if rs else None  # the later of equals
+
+    by_seed: dict = {}
+    for r in rows:
+        by_seed.setdefault(r["scene"].get("settle_seed", 0), []).append(r)
+    main = {k: furthest([r for r in rs if r["t_end"] == 10] or rs) for k, rs in by_seed.items()}
+    txt = one(main[0]) if 0 in main else "seed 0 not run"
+    longer = furthest([r for r in by_seed.get(0, []) if r["t_end"] > 10 and r is not main[0]])
+    if longer is not None:
+        txt += f"; to {longer['t_end']:g} s: {one(longer)}"
+    elif 0 in main and main[0]["t_end"] > 10:
+        txt += f" (to {main[0]['t_end']:g} s)"
+    others = [main[k] for k in sorted(main) if k != 0]
+    if others:
+        v = [r.get("max_v", math.inf) for r in others]
+        fails = [r for r in others if not r["passed"]]
+        seeds = ", ".join(str(k) for k in sorted(main) if k != 0)
+        txt += f"; seeds {seeds}: {_sci(min(v))} to {_sci(max(v))}"
+        if fails:
+            failed = sorted(
+                {b for r in fails for b in bars(r)}, key=["v", "p", "out", "stopped"].index
+            )
+            txt += f", {len(fails)} **no**: {', '.join(failed)}"
+    return txt
+
+
+def glance_markdown(rows: list[dict]) -> str:
+    """The still tanks at a glance (docs/stability.md): one table per scheme of GLANCE,
+    a line per tank and precision, a column per model; the settled still tanks of
+    ``rows`` run for 10 s or more with nothing but the scheme overridden. A cell
+    without a row says "not run"."""
+    cells: dict = {}
+    for r in rows:
+        key = _glance_key(r)
+        if key is not None:
+            cells.setdefault(key[:-1], []).append(r)
+    tanks = sorted({k[:2] for k in cells})
+    out = []
+    for scheme, title in GLANCE:
+        out += [f"{title}:", "", "| tank | precision | `les` | `xsph` | `sph` |",
+                "|---|---|---|---|---|"]  # fmt: skip
+        for dim, nx in tanks:
+            name = f"2D nx = {nx}" if dim == 2 else f"3D slab nx = {nx}"
+            for prec in ("float64", "mixed", "float32"):
+                line = [name, prec]
+                for model in ("les", "xsph", "sph"):
+                    got = cells.get((dim, nx, prec, scheme, model))
+                    line.append("-" if model == "sph" and scheme[1] == "xsph"
+                                else _glance_cell(got) if got else "not run")  # fmt: skip
+                out.append("| " + " | ".join(line) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def _glance(paths: list[str]) -> int:
+    """--glance: print glance_markdown of the rows in the JSON files at paths."""
+    rows = []
+    for path in paths:
+        try:
+            with open(path) as fh:
+                got = json.load(fh)
+        except (OSError, ValueError) as e:
+            print(f"stability: --glance cannot read {path}: {e}", file=sys.stderr)
+            return 2
+        if not isinstance(got, list) or not all(isinstance(r, dict) for r in got):
+            print(f"stability: --glance needs a list of rows in {path}", file=sys.stderr)
+            return 2
+        rows += got
+    try:
+        print(glance_markdown(rows), end="")
+    except (KeyError, TypeError, IndexError) as e:
+        print(f"stability: --glance: a row without its field {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxsph.stability", formatter_class=HelpFormatter,
                                 description="Run the hard-case stability matrix.")  # fmt: skip
@@ -436,7 +571,12 @@ def main(argv=None) -> int:
                    help="write each case's frames into its own HDF5 file in this folder as "
                    "it runs; run the command again and an interrupted case goes on from "
                    "its last complete frame")  # fmt: skip
+    p.add_argument("--glance", nargs="+", default=None, metavar="JSON",
+                   help="instead of running, print the settled still tanks of these row "
+                   "files at a glance: one table per scheme (docs/stability.md)")  # fmt: skip
     a = p.parse_args(argv)
+    if a.glance:
+        return _glance(a.glance)
     try:
         nx = tuple(int(v) for v in a.nx.split(","))
         models = tuple(a.models.split(","))

@@ -233,3 +233,31 @@ def test_the_matrix_refuses_a_runs_folder_that_is_a_file_and_an_empty_matrix(tmp
     assert "does not exist" in capsys.readouterr().err
     assert main(["--no-2d", "--no-3d"]) == 2
     assert capsys.readouterr().err.strip() == "stability: --no-2d and --no-3d leave no case"
+
+
+def test_the_tables_at_a_glance_are_those_of_the_committed_rows(capsys):
+    """docs/stability.md's tables at a glance are what `python -m jaxsph.stability
+    --glance docs/stability*.json` prints from the committed rows, so a row added or
+    changed without its table (or a table edited by hand) fails here."""
+    import pathlib
+
+    from jaxsph.stability import main
+
+    docs = pathlib.Path(__file__).resolve().parents[1] / "docs"
+    assert main(["--glance", *map(str, sorted(docs.glob("stability*.json")))]) == 0
+    printed = capsys.readouterr().out
+    text = (docs / "stability.md").read_text()
+    start = text.index("The paper's step (`pc`) and continuity:\n")
+    assert text[start:].startswith(printed)
+    assert "not run" in printed and "**no**: v" in printed  # the table is not empty
+
+
+def test_the_glance_refuses_a_missing_or_malformed_row_file(tmp_path, capsys):
+    from jaxsph.stability import main
+
+    assert main(["--glance", str(tmp_path / "none.json")]) == 2
+    assert capsys.readouterr().err.startswith("stability: --glance cannot read ")
+    (tmp_path / "bad.json").write_text('{"kind": "still"}')
+    assert main(["--glance", str(tmp_path / "bad.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"stability: --glance needs a list of rows in {tmp_path / 'bad.json'}"]
