@@ -145,11 +145,22 @@ def _check_crowding(config: Config) -> None:
     d = config.dim
     per_cell = (2 * config.grid.reach + 1) * (config.grid.cell / config.dx) ** d
     ball = (math.pi if d == 2 else 4.0 * math.pi / 3.0) * (config.r_list / config.dx) ** d
+    ph = config.physics
+    # Where XSPH runs under the paper's step or continuity: the remedy that carried the
+    # clumping dam breaks of docs/stability.md (eps = 1; C_S = 0 at Martin & Moyce's
+    # scale) to 1 s.
+    hint = ""
+    if ph.xsph and (ph.integrator, ph.continuity) != ("verlet", "xsph"):
+        hint = (
+            "; --integrator verlet --continuity xsph carried such runs through "
+            "(docs/stability.md, extreme settings)"
+        )
     for name, limit in (("cell_cap", per_cell), ("k_cap", ball)):
         if getattr(config, name) > MAX_CROWDING * limit:
             raise SimulationError(
                 f"particles are clumping ({name} grew to {getattr(config, name)}, over "
-                f"{MAX_CROWDING:g} times what water at rest density needs); the run is unstable"
+                f"{MAX_CROWDING:g} times what water at rest density needs); the run is "
+                f"unstable{hint}"
             )
 
 

@@ -44,6 +44,20 @@ def test_overflow_flags_print_their_names():
     assert grown.k_cap > config.k_cap and what.startswith("NEIGHBOR_OVERFLOW: ")
 
 
+def test_clumping_stops_the_run_and_names_the_remedy_only_where_xsph_runs():
+    """A cell capacity grown past MAX_CROWDING times what water at rest needs stops the
+    run; with XSPH the line names the step and continuity that carried the clumping
+    runs of docs/stability.md through, and without XSPH (`sph`) it does not."""
+    from jaxsph.driver import SimulationError, adapt
+
+    for model, hinted in (("les", True), ("sph", False)):
+        config = jaxsph.dam_break(nx=4, model=model).config
+        crowded = config.replace(cell_cap=10**4)
+        with pytest.raises(SimulationError, match="particles are clumping") as e:
+            adapt(crowded, int(Overflow.CELL))
+        assert ("--integrator verlet --continuity xsph" in str(e.value)) is hinted
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("api") / "run.h5"
