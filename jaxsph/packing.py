@@ -193,7 +193,7 @@ def _fresh(x, rho, dt):
 
 def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
            max_iter: int = MAX_ITER, probe: bool = True, log=None,
-           reuse: str | None = None):  # fmt: skip
+           reuse: str | None = None, relaxed: str | None = None):  # fmt: skip
     """The scene with its fluid settled into a stable equilibrium, at rest.
 
     jitter: the uniform random displacement (up to +-jitter dx in each component) of
@@ -207,6 +207,13 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     same jitter and seed, that frame is the result, read instead of relaxed again: an
     interrupted run resumes without repeating a relaxation that takes an hour on the
     3D slab. Otherwise (no such file, no complete frame) the scene settles as without.
+    relaxed: the HDF5 file of a float64 or mixed run of this tank that started settled
+    with the same jitter and seed. Its first frame takes the place of the float64
+    relaxation, which depends on the tank and not on the model: the 3D slab in another
+    model without its 34 min relaxation. A float32 scene is then polished from it into
+    an equilibrium of its own equations; relaxed itself, a float32 scene starts from the
+    float32-rounded lattice, and so reaches another packing of the same seed.
+    ValueError where the file records no such start.
     Returns (scene, Settled); the scene's meta records the settling under "settled".
     SettleError if a relaxation does not reach ``tol`` within ``max_iter``
     iterations, its neighbour table overflows, or the probes still find a saddle after
@@ -236,10 +243,16 @@ def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
     prm = tuple(float(v) if k == "wall_k" else 0.0 for k, v in scene.params.as_dict().items())
     key = (cfg, prm, *(a.tobytes() for a in start), float(jitter), int(seed), float(tol),
            bool(probe))  # fmt: skip
-    if key not in _CACHE:
-        _CACHE[key] = _relax(cfg, prm, *start, jitter=jitter, seed=seed, tol=tol,
-                             max_iter=max_iter, probe=probe, log=log)  # fmt: skip
-    x, rho, it, residual, escapes = _CACHE[key]
+    if relaxed is not None:  # kept out of the cache: the file is not this call's relaxation
+        x, rho, it, residual, escapes = _relaxed_start(relaxed, scene, jitter=jitter, seed=seed)
+        if log is not None:
+            log(f"settle: the float64 relaxation of {relaxed}, read from its first frame")
+        key = (key, relaxed)
+    else:
+        if key not in _CACHE:
+            _CACHE[key] = _relax(cfg, prm, *start, jitter=jitter, seed=seed, tol=tol,
+                                 max_iter=max_iter, probe=probe, log=log)  # fmt: skip
+        x, rho, it, residual, escapes = _CACHE[key]
     if dtype != np.float64:
         pkey = (key, np.dtype(dtype).str)
         if pkey not in _CACHE:
@@ -273,6 +286,20 @@ def _recorded(path: str, scene, *, jitter: float, seed: int):
     if x.shape != scene.state.position.shape or rho.shape != scene.state.density.shape:
         return None
     return x, rho, info
+
+
+def _relaxed_start(path: str, scene, *, jitter: float, seed: int):
+    """settle's ``relaxed``: the float64 relaxation recorded in the run file ``path``,
+    as _relax returns it, or ValueError naming what the file lacks."""
+    kept = _recorded(path, scene, jitter=jitter, seed=seed)
+    if kept is None:
+        raise ValueError(
+            f"{path} records no settled start of this tank with jitter {jitter:g} and seed {seed}"
+        )
+    x, rho, info = kept
+    if x.dtype != np.float64:
+        raise ValueError(f"{path} is a {x.dtype} run: its start is not the float64 relaxation")
+    return np.asarray(x), np.asarray(rho), info.iterations, info.residual, info.escapes
 
 
 def _settled_scene(scene, x, rho, info: Settled):

@@ -561,6 +561,13 @@ def main(argv=None) -> int:
     p.add_argument("--settle", default=None, metavar="SEEDS",
                    help="start each still tank settled (jaxsph.packing.settle), once per "
                    "seed of this comma-separated list; --linear takes the first")  # fmt: skip
+    p.add_argument("--packing", default=None, metavar="FILE.h5",
+                   help="with --settle: take the float64 relaxation of each still tank "
+                   "from the first frame of this float64 or mixed run of the same tank "
+                   "and seed (a file of --runs) instead of relaxing again, which takes "
+                   "34 min on the 3D slab; a float32 tank is polished from it, which "
+                   "makes it another packing of the seed than its own relaxation's "
+                   "(packing.settle's relaxed)")  # fmt: skip
     p.add_argument(
         "--physics", default=None, help='Physics overrides as JSON, e.g. {"artificial": true}'
     )
@@ -606,6 +613,13 @@ def main(argv=None) -> int:
     except UsageError as e:
         print(f"stability: {e}", file=sys.stderr)
         return 2
+    if a.packing is not None:
+        why = _packing_problem(a.packing, seeds=seeds, dims=(2,) * (not a.no_2d)
+                               + (3,) * (not a.no_3d), nx=nx)  # fmt: skip
+        if why:
+            print(f"stability: --packing {a.packing}: {why}", file=sys.stderr)
+            return 2
+        scene["settle_relaxed"] = a.packing
     if a.runs is not None:
         os.makedirs(a.runs, exist_ok=True)
     still = {"obstacles": BOX} if a.box else {}
@@ -641,6 +655,40 @@ def main(argv=None) -> int:
         print(markdown([row]).splitlines()[-1], flush=True)
         _write(a, rows, markdown)
     return 0
+
+
+def _packing_problem(path: str, *, seeds, dims, nx) -> str | None:
+    """Why the run file ``path`` cannot give --packing's float64 relaxation to the still
+    tanks of dims (2: each of nx; 3: the slab) settled with ``seeds``, or None."""
+    import h5py
+
+    from jaxsph import io
+    from jaxsph.scenes.dam_break import KOSHIZUKA_L
+
+    if len(seeds) != 1:
+        return "give one seed with --settle"
+    tanks = {(d, n) for d in dims for n in (nx if d == 2 else (20,))}
+    rec = io.settled_start(path)
+    if rec is None:
+        return "not a run file that records a settled start in a complete first frame"
+    fields, x, _ = rec
+    try:
+        with h5py.File(path, "r") as f:
+            a = f.attrs
+            scene, dim = str(a["scene"]), int(a["dim"])
+            n = round(float(a["L"]) / float(a["dx"]))
+            plain = abs(float(a["L"]) - KOSHIZUKA_L) < 1e-12 and str(a["walls"]) == "mirror"
+    except KeyError as e:
+        return f"a run file without its attribute {e}"
+    if scene != "hydrostatic" or x.dtype != np.float64:
+        return f"a {x.dtype} {scene} run; give a float64 or mixed still tank"
+    if not plain:
+        return f"its tank is not the matrix's (column width {KOSHIZUKA_L} m, mirror walls)"
+    if tanks != {(dim, n)} or fields.get("seed") != seeds[0]:
+        return (f"its tank is {dim}D nx = {n} settled with seed {fields.get('seed')}, the "
+                f"matrix's {', '.join(f'{d}D nx = {k}' for d, k in sorted(tanks))} with "
+                f"seed {seeds[0]} (use --nx and --no-2d or --no-3d)")  # fmt: skip
+    return None
 
 
 def _write(a, rows: list[dict], table) -> None:

@@ -261,3 +261,43 @@ def test_the_glance_refuses_a_missing_or_malformed_row_file(tmp_path, capsys):
     assert main(["--glance", str(tmp_path / "bad.json")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"stability: --glance needs a list of rows in {tmp_path / 'bad.json'}"]
+
+
+def test_a_float32_tank_takes_its_float64_relaxation_from_a_run_file(tmp_path, monkeypatch, capsys):
+    """--packing: the float64 relaxation is read from a float64 run's first frame (the
+    packing is the tank's, not the model's) and no relaxation runs; the float32 tank is
+    polished from it into an equilibrium of its own equations, as near rest as its own
+    relaxation gets (a float32 tank relaxes from the float32-rounded lattice, so that is
+    another packing of the same seed). The command line refuses, with one line, a file of
+    another tank or seed and a file that is not a run."""
+    from jaxsph import io, packing
+    from jaxsph.stability import main
+
+    case = dict(kind="still", dim=2, nx=4, model="les", precision="float64", t_end=0.02,
+                scene={"settle": True, "settle_seed": 3})  # fmt: skip
+    row = run_case(case, frame_every=0.02, runs=str(tmp_path))
+    path = str(tmp_path / row["run_file"])
+    _, x64, _ = io.settled_start(path)
+    own = hydrostatic(nx=4, model="sph", precision="float32", settle=True, settle_seed=3)
+    monkeypatch.setattr(packing, "_relax", _unsettled)  # a relaxation would raise
+    read = hydrostatic(nx=4, model="sph", precision="float32", settle=True, settle_seed=3,
+                       settle_relaxed=path)  # fmt: skip
+    got, dx = read.meta["settled"], read.config.dx
+    assert got["iterations"] > row["settled"]["iterations"]  # the float32 polish ran
+    assert got["residual"] < 2 * own.meta["settled"]["residual"] < 1e-3  # m/s^2
+    moved = np.max(np.abs(np.asarray(read.state.position, float) - x64)) / dx
+    assert 0 < moved < 0.01
+    with pytest.raises(ValueError, match="records no settled start of this tank"):
+        hydrostatic(nx=4, settle=True, settle_seed=4, settle_relaxed=path)
+    base = ["--kinds", "still", "--no-3d", "--json", str(tmp_path / "s.json"), "--packing", path]
+    for args, why in (
+        (["--nx", "4", "--settle", "4"], "its tank is 2D nx = 4 settled with seed 3, the "
+         "matrix's 2D nx = 4 with seed 4"),
+        (["--nx", "4,6", "--settle", "3"], "the matrix's 2D nx = 4, 2D nx = 6"),
+        (["--nx", "4", "--settle", "3,4"], "give one seed with --settle"),
+    ):  # fmt: skip
+        assert main(base + args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and why in err[0], err
+    assert main(base[:-1] + [str(tmp_path / "s.json"), "--nx", "4", "--settle", "3"]) == 2
+    assert "not a run file" in capsys.readouterr().err

@@ -31,6 +31,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
         settle_seed: int = 0,
         settle_log=None,
         settle_from: str | None = None,
+        settle_relaxed: str | None = None,
         obstacles=(),
     ) -> Scene:
         if dim not in (2, 3):
@@ -54,7 +55,8 @@ def _tank_factory(name: str, *, size, length, doc: str):
         if settle:
             from jaxsph.packing import settle as settle_scene
 
-            scene, _ = settle_scene(scene, seed=settle_seed, log=settle_log, reuse=settle_from)
+            scene, _ = settle_scene(scene, seed=settle_seed, log=settle_log, reuse=settle_from,
+                                    relaxed=settle_relaxed)  # fmt: skip
         return with_arithmetic(scene, precision)  # a mixed scene settles in float64
 
     build.__name__ = build.__qualname__ = name.replace("-", "_")
@@ -89,7 +91,9 @@ _ARGS = """
     under the load (docs/stability.md). settle_log: a callable for the relaxation's
     progress lines (one every 5,000 iterations; the 3D slab's takes many minutes).
     settle_from: the file of an interrupted run of this scene, whose settled start is
-    read instead of relaxed again (packing.settle's ``reuse``).
+    read instead of relaxed again (packing.settle's ``reuse``). settle_relaxed: the file
+    of a float64 or mixed run of this tank, settled with the same seed, whose start
+    takes the place of the float64 relaxation (packing.settle's ``relaxed``).
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
     the stability limit). precision: 'float32', 'float64' or 'mixed' (float32
     arithmetic over float64 positions and densities: base.with_arithmetic).
