@@ -64,6 +64,8 @@ CHUNK = 50
 #: Default residual (m/s^2): the largest |dv/dt| left at rest.
 TOL = 1e-6
 MAX_ITER = 400_000
+#: settle's default jitter (dx): the one every scene's settled start takes.
+JITTER = 0.1
 #: [decision] The largest |dv/dt| at the start, over g, of water that ``settle`` takes:
 #: the still tank's lattice starts at 0.06 g; a column with a free side (a dam break)
 #: starts far above g and would collapse rather than settle.
@@ -191,7 +193,7 @@ def _fresh(x, rho, dt):
     return (x, jnp.zeros_like(x), rho, dt, jnp.asarray(FIRE_ALPHA, x.dtype), jnp.asarray(0))
 
 
-def settle(scene, *, jitter: float = 0.1, seed: int = 0, tol: float = TOL,
+def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
            max_iter: int = MAX_ITER, probe: bool = True, log=None,
            reuse: str | None = None, relaxed: str | None = None):  # fmt: skip
     """The scene with its fluid settled into a stable equilibrium, at rest.

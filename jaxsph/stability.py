@@ -619,10 +619,11 @@ def main(argv=None) -> int:
         if why:
             print(f"stability: --packing {a.packing}: {why}", file=sys.stderr)
             return 2
-        scene["settle_relaxed"] = a.packing
     if a.runs is not None:
         os.makedirs(a.runs, exist_ok=True)
     still = {"obstacles": BOX} if a.box else {}
+    if a.packing is not None:
+        still["settle_relaxed"] = a.packing
     if a.box and any(n % 10 for n in nx):
         print(f"stability: --box needs each --nx a multiple of 10, not {a.nx}", file=sys.stderr)
         return 2
@@ -663,6 +664,7 @@ def _packing_problem(path: str, *, seeds, dims, nx) -> str | None:
     import h5py
 
     from jaxsph import io
+    from jaxsph.packing import JITTER
     from jaxsph.scenes.dam_break import KOSHIZUKA_L
 
     if len(seeds) != 1:
@@ -684,6 +686,8 @@ def _packing_problem(path: str, *, seeds, dims, nx) -> str | None:
         return f"a {x.dtype} {scene} run; give a float64 or mixed still tank"
     if not plain:
         return f"its tank is not the matrix's (column width {KOSHIZUKA_L} m, mirror walls)"
+    if fields.get("jitter") != JITTER:
+        return f"settled with jitter {fields.get('jitter')}, the matrix's {JITTER}"
     if tanks != {(dim, n)} or fields.get("seed") != seeds[0]:
         return (f"its tank is {dim}D nx = {n} settled with seed {fields.get('seed')}, the "
                 f"matrix's {', '.join(f'{d}D nx = {k}' for d, k in sorted(tanks))} with "
