@@ -31,6 +31,7 @@ import dataclasses
 import json
 import math
 import os
+from typing import NamedTuple
 
 import h5py
 import numpy as np
@@ -112,19 +113,30 @@ def _complete_frames(f) -> int:
     return min(f[f"frames/{k}"].shape[0] for k in _RESTART_DATA)
 
 
-def settled_start(path: str):
-    """The settled start that the run file ``path`` records: (its settled_* attributes
-    as a dict, the fluid's positions and densities in its first frame), or None where
-    the file cannot be read, records no settled start or holds no complete first
-    frame. The first frame of a run is its start (step 0)."""
+class SettledStart(NamedTuple):
+    """A run file's settled start (settled_start): its settled_* attributes (fields,
+    without the prefix), all its attributes, and the fluid's positions and densities in
+    its first frame."""
+
+    fields: dict
+    attrs: dict
+    position: np.ndarray
+    density: np.ndarray
+
+
+def settled_start(path: str) -> SettledStart | None:
+    """The settled start that the run file ``path`` records, read in one opening, or
+    None where the file cannot be read, records no settled start or holds no complete
+    first frame. The first frame of a run is its start (step 0)."""
     try:
         with h5py.File(path, "r") as f:
-            a = f.attrs
-            fields = {k[len("settled_") :]: _plain(a[k]) for k in a if k.startswith("settled_")}
+            a = {k: _plain(v) for k, v in f.attrs.items()}
+            fields = {k[len("settled_") :]: v for k, v in a.items() if k.startswith("settled_")}
             if not fields or _complete_frames(f) == 0 or int(f["frames/step"][0]) != 0:
                 return None
             fluid = f["particles/kind"][:] == 0
-            return fields, f["frames/position"][0][fluid], f["frames/density"][0][fluid]
+            x, rho = f["frames/position"][0][fluid], f["frames/density"][0][fluid]
+            return SettledStart(fields, a, x, rho)
     except (OSError, KeyError):
         return None
 

@@ -230,7 +230,7 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
         raise ValueError(f"tol must be positive (m/s^2), not {tol}")
     dtype = s.position.dtype
     kept = None if reuse is None else _recorded(reuse, scene, jitter=jitter, seed=seed)
-    if kept is not None:
+    if kept is not None and not isinstance(kept, str):
         x, rho, info = kept
         if log is not None:
             log(
@@ -270,37 +270,50 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
     return _settled_scene(scene, x, rho, info), info
 
 
-def _recorded(path: str, scene, *, jitter: float, seed: int):
-    """(x, rho, Settled) of the settled start recorded in the run file ``path``, or
-    None where it records none of this scene's fluid with this jitter and seed."""
+def start_problem(start, *, jitter: float, seed: int, float64: bool = False) -> str | None:
+    """Why the recorded settled start ``start`` (io.settled_start) is not one settled
+    with this jitter and seed (and, with ``float64``, not a float64 relaxation), or
+    None where it is."""
+    try:
+        info = Settled(**start.fields)
+    except TypeError:  # written by a version with other fields
+        return "its settled start was recorded with other fields"
+    if info.jitter != float(jitter):
+        return f"settled with jitter {info.jitter:g}, not {jitter:g}"
+    if info.seed != int(seed):
+        return f"settled with seed {info.seed}, not {seed}"
+    if float64 and start.position.dtype != np.float64:
+        return f"a {start.position.dtype} run: its start is not the float64 relaxation"
+    return None
+
+
+def _recorded(path: str, scene, *, jitter: float, seed: int, float64: bool = False):
+    """(x, rho, Settled) of the settled start recorded in the run file ``path``, or the
+    reason it records none of this scene's fluid with this jitter and seed (a str)."""
     from jaxsph import io
 
-    rec = io.settled_start(path)
-    if rec is None:
-        return None
-    fields, x, rho = rec
-    try:
-        info = Settled(**fields)
-    except TypeError:  # written by a version with other fields
-        return None
-    if (info.jitter, info.seed) != (float(jitter), int(seed)):
-        return None
+    start = io.settled_start(path)
+    if start is None:
+        return "it records no settled start in a complete first frame"
+    why = start_problem(start, jitter=jitter, seed=seed, float64=float64)
+    if why is not None:
+        return why
+    x, rho = start.position, start.density
     if x.shape != scene.state.position.shape or rho.shape != scene.state.density.shape:
-        return None
-    return x, rho, info
+        return f"its fluid is {x.shape[0]} particles, this tank's {scene.state.position.shape[0]}"
+    return x, rho, Settled(**start.fields)
 
 
 def _relaxed_start(path: str, scene, *, jitter: float, seed: int):
     """settle's ``relaxed``: the float64 relaxation recorded in the run file ``path``,
     as _relax returns it, or ValueError naming what the file lacks."""
-    kept = _recorded(path, scene, jitter=jitter, seed=seed)
-    if kept is None:
+    kept = _recorded(path, scene, jitter=jitter, seed=seed, float64=True)
+    if isinstance(kept, str):
         raise ValueError(
-            f"{path} records no settled start of this tank with jitter {jitter:g} and seed {seed}"
+            f"{path} records no settled start of this tank with jitter {jitter:g} and seed "
+            f"{seed}: {kept}"
         )
     x, rho, info = kept
-    if x.dtype != np.float64:
-        raise ValueError(f"{path} is a {x.dtype} run: its start is not the float64 relaxation")
     return np.asarray(x), np.asarray(rho), info.iterations, info.residual, info.escapes
 
 

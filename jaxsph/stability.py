@@ -227,6 +227,17 @@ def _frames_from(path: str) -> list[dict]:
             for i in range(run.n_frames)]  # fmt: skip
 
 
+def failed_bars(row: dict) -> list[str]:
+    """The bars a still tank's row failed: "v" (max |v| / sqrt(g H0) >= V_BAR), "p" (the
+    bed pressure off by P_BAR or more), "out" (a particle outside the tank), or
+    ["stopped"] for a row that has no figures; [] for a row that passed."""
+    if "max_v" not in row:
+        return ["stopped"]
+    return [name for name, bad in (("v", row["max_v"] >= V_BAR),
+                                   ("p", row["max_bed_pressure_error"] >= P_BAR),
+                                   ("out", row["outside_max"] > 0)) if bad]  # fmt: skip
+
+
 def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None = None) -> dict:
     """Run one case and return its row (the case's keys plus the measured figures).
     runs: a folder where the case's frames are written as it runs, and from which an
@@ -298,8 +309,7 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
         row["bed_pressure_over_rho_g_H0"] = pb
         row["max_v"] = max(vmax)
         row["max_bed_pressure_error"] = max(abs(p - 1.0) for p in pb)
-        row["passed"] = bool(row["max_v"] < V_BAR and row["max_bed_pressure_error"] < P_BAR
-                             and row["outside_max"] == 0)  # fmt: skip
+        row["passed"] = not failed_bars(row)
     else:
         ke = e[:, 0]
         row["kinetic_end_over_peak"] = float(ke[-1] / max(ke.max(), 1e-300))
@@ -444,17 +454,11 @@ def _glance_cell(rows: list[dict]) -> str:
     def ran(r):
         return r.get("stopped_at", r["t"][-1] if r.get("t") else 0.0)
 
-    def bars(r):
-        if "max_v" not in r:
-            return ["stopped"]
-        return [name for name, bad in (("v", r["max_v"] >= V_BAR),
-                                       ("p", r["max_bed_pressure_error"] >= P_BAR),
-                                       ("out", r["outside_max"] > 0)) if bad]  # fmt: skip
-
     def one(r):
         if "max_v" not in r:
             return f"stopped at {ran(r):g} s **no**" if r.get("t") else "stopped **no**"
-        txt = _sci(r["max_v"]) + (f" **no**: {', '.join(bars(r))}" if bars(r) else "")
+        bad = failed_bars(r)
+        txt = _sci(r["max_v"]) + (f" **no**: {', '.join(bad)}" if bad else "")
         return txt + ("" if ran(r) >= r["t_end"] - 1e-9 else f" (stopped at {ran(r):g} s)")
 
     def furthest(rs):
@@ -478,7 +482,7 @@ def _glance_cell(rows: list[dict]) -> str:
         txt += f"; seeds {seeds}: {_sci(min(v))} to {_sci(max(v))}"
         if fails:
             failed = sorted(
-                {b for r in fails for b in bars(r)}, key=["v", "p", "out", "stopped"].index
+                {b for r in fails for b in failed_bars(r)}, key=["v", "p", "out", "stopped"].index
             )
             txt += f", {len(fails)} **no**: {', '.join(failed)}"
     return txt
@@ -661,38 +665,32 @@ def main(argv=None) -> int:
 def _packing_problem(path: str, *, seeds, dims, nx) -> str | None:
     """Why the run file ``path`` cannot give --packing's float64 relaxation to the still
     tanks of dims (2: each of nx; 3: the slab) settled with ``seeds``, or None."""
-    import h5py
-
     from jaxsph import io
-    from jaxsph.packing import JITTER
+    from jaxsph.packing import JITTER, start_problem
     from jaxsph.scenes.dam_break import KOSHIZUKA_L
 
     if len(seeds) != 1:
         return "give one seed with --settle"
     tanks = {(d, n) for d in dims for n in (nx if d == 2 else (20,))}
-    rec = io.settled_start(path)
-    if rec is None:
+    start = io.settled_start(path)
+    if start is None:
         return "not a run file that records a settled start in a complete first frame"
-    fields, x, _ = rec
     try:
-        with h5py.File(path, "r") as f:
-            a = f.attrs
-            scene, dim = str(a["scene"]), int(a["dim"])
-            n = round(float(a["L"]) / float(a["dx"]))
-            plain = abs(float(a["L"]) - KOSHIZUKA_L) < 1e-12 and str(a["walls"]) == "mirror"
+        a = start.attrs
+        scene, dim = str(a["scene"]), int(a["dim"])
+        n = round(float(a["L"]) / float(a["dx"]))
+        plain = abs(float(a["L"]) - KOSHIZUKA_L) < 1e-12 and str(a["walls"]) == "mirror"
     except KeyError as e:
         return f"a run file without its attribute {e}"
-    if scene != "hydrostatic" or x.dtype != np.float64:
-        return f"a {x.dtype} {scene} run; give a float64 or mixed still tank"
+    if scene != "hydrostatic" or start.position.dtype != np.float64:
+        return f"a {start.position.dtype} {scene} run; give a float64 or mixed still tank"
     if not plain:
         return f"its tank is not the matrix's (column width {KOSHIZUKA_L} m, mirror walls)"
-    if fields.get("jitter") != JITTER:
-        return f"settled with jitter {fields.get('jitter')}, the matrix's {JITTER}"
-    if tanks != {(dim, n)} or fields.get("seed") != seeds[0]:
-        return (f"its tank is {dim}D nx = {n} settled with seed {fields.get('seed')}, the "
-                f"matrix's {', '.join(f'{d}D nx = {k}' for d, k in sorted(tanks))} with "
+    if tanks != {(dim, n)} or start.fields.get("seed") != seeds[0]:
+        return (f"its tank is {dim}D nx = {n} settled with seed {start.fields.get('seed')}, "
+                f"the matrix's {', '.join(f'{d}D nx = {k}' for d, k in sorted(tanks))} with "
                 f"seed {seeds[0]} (use --nx and --no-2d or --no-3d)")  # fmt: skip
-    return None
+    return start_problem(start, jitter=JITTER, seed=seeds[0], float64=True)
 
 
 def _write(a, rows: list[dict], table) -> None:

@@ -277,7 +277,7 @@ def test_a_float32_tank_takes_its_float64_relaxation_from_a_run_file(tmp_path, m
                 scene={"settle": True, "settle_seed": 3})  # fmt: skip
     row = run_case(case, frame_every=0.02, runs=str(tmp_path))
     path = str(tmp_path / row["run_file"])
-    _, x64, _ = io.settled_start(path)
+    x64 = io.settled_start(path).position
     own = hydrostatic(nx=4, model="sph", precision="float32", settle=True, settle_seed=3)
     monkeypatch.setattr(packing, "_relax", _unsettled)  # a relaxation would raise
     read = hydrostatic(nx=4, model="sph", precision="float32", settle=True, settle_seed=3,
