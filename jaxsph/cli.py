@@ -190,16 +190,17 @@ def add_model_args(p, *, precision: str, precisions=PRECISIONS) -> None:
         choices=CONTINUITY,
         default=None,
         help="the velocity in the continuity equation: particle (the paper's) or xsph, "
-        "the one the particles move at, so that the density follows them (default: "
-        "particle; docs/stability.md)",
+        "the one the particles move at, so that the density follows them (default: xsph "
+        "for --model xsph and les, particle for sph; docs/stability.md)",
     )
     p.add_argument(
         "--integrator",
         choices=INTEGRATOR,
         default=None,
-        help="the time step: pc, the paper's predictor-corrector (default), or verlet, the "
-        "same two rate evaluations as a position-Verlet step, which does not amplify "
-        "undamped sound waves (docs/stability.md)",
+        help="the time step: pc, the paper's predictor-corrector (the default of --model "
+        "sph), or verlet, the same two rate evaluations as a position-Verlet step, which "
+        "does not amplify undamped sound waves (the default of --model xsph and les; "
+        "docs/stability.md)",
     )
     p.add_argument(
         "--precision",
@@ -429,6 +430,22 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="LIST",
         help="only these models: a comma list from sph,xsph,les",
+    )
+    from jaxsph.state import CONTINUITY, INTEGRATOR
+
+    b.add_argument(
+        "--integrator",
+        choices=INTEGRATOR,
+        default=None,
+        help="the time step of every row: pc (the paper's) or verlet (default: each "
+        "model's preset, verlet for xsph and les, pc for sph)",
+    )
+    b.add_argument(
+        "--continuity",
+        choices=CONTINUITY,
+        default=None,
+        help="the continuity equation of every row: particle (the paper's) or xsph, which "
+        "needs XSPH (default: each model's preset, xsph for xsph and les, particle for sph)",
     )
     b.add_argument(
         "--members",

@@ -320,7 +320,7 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
 
 
 def _variant(scene: dict) -> str:
-    """A case's scene overrides in a few words ("default" for none)."""
+    """A case's scene overrides in a few words ("preset" for none)."""
     parts = ["stabilised"] if scene.get("stabilise") else []
     if scene.get("dt"):
         parts.append(f"dt={scene['dt']:g}")
@@ -330,7 +330,7 @@ def _variant(scene: dict) -> str:
         parts.append(f"settled (seed {scene.get('settle_seed', 0)})")
     parts += [f"{k}={v}" for k, v in {**scene.get("physics_overrides", {}),
                                       **scene.get("params", {})}.items()]  # fmt: skip
-    return ", ".join(parts) or "paper"
+    return ", ".join(parts) or "preset"
 
 
 def markdown(rows: list[dict]) -> str:
@@ -414,8 +414,9 @@ def linear_markdown(rows: list[dict]) -> str:
 #: The tables of glance_markdown: a scheme (Physics.integrator, Physics.continuity)
 #: and its title. `sph` has no XSPH, so its cells of the last are "-".
 GLANCE = ((("pc", "particle"), "The paper's step (`pc`) and continuity"),
-          (("verlet", "particle"), "`--integrator verlet`"),
-          (("verlet", "xsph"), "`--integrator verlet --continuity xsph`"))  # fmt: skip
+          (("verlet", "particle"), "`--integrator verlet --continuity particle`"),
+          (("verlet", "xsph"),
+           "`--integrator verlet --continuity xsph`, the `xsph` and `les` presets'"))  # fmt: skip
 
 
 def _glance_key(row: dict):

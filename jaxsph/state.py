@@ -175,6 +175,21 @@ class Physics:
 #: the fitted C_S change (docs/stability.md). Off by default: a settled start
 #: (jaxsph.packing) removes the cause instead, without changing the equations.
 STABILISERS = {"artificial": True, "density_diffusion": "fourtakis"}
+#: [decision] The time step and continuity equation of the `xsph` and `les` presets, not
+#: the paper's (`pc` and `particle`, one option away: ``preset(model, **PAPER_SCHEME)``,
+#: ``--integrator pc --continuity particle``). With the paper's, a settled still tank
+#: leaves rest in float64 at nx = 40 and on the 3D slab and in `mixed` at nx = 20 (the
+#: predictor-corrector amplifies the fastest sound waves; the continuity equation that
+#: ignores XSPH's velocity leaves slow growing modes), a dam break's water shrinks by
+#: 20 % in 10 s while its energy rises, and eps = 1 and C_S = 0 at Martin & Moyce's scale
+#: stop at the impact. With these, the settled 2D tanks in float64 and `mixed` and the
+#: slab's in float64 stay at rest for 10 s, the `les` dam break holds 10 s in 2D and on
+#: the slab, and both settings run to 1 s (docs/stability.md); the fitted C_S moves by
+#: 0.07 and 0.17 sigma (docs/calibration.md).
+XSPH_SCHEME = {"integrator": "verlet", "continuity": "xsph"}
+#: The paper's step and continuity equation (Monaghan's predictor-corrector, and the
+#: density following each particle's own velocity).
+PAPER_SCHEME = {"integrator": "pc", "continuity": "particle"}
 #: The Params defaults that depend on the model: the artificial-viscosity coefficient of
 #: Monaghan's `sph` baseline, and the smaller one that stabilises `xsph` and `les`
 #: (used only where the artificial viscosity is on).
@@ -182,15 +197,17 @@ MODEL_PARAMS = {"sph": {"alpha": 0.1}, "xsph": {"alpha": 0.05}, "les": {"alpha":
 
 
 def preset(model: str, *, stabilise: bool = False, **overrides) -> Physics:
-    """The paper's three models: 'sph' (Monaghan's original, Fig. 4), 'xsph' and 'les'
-    (the paper's proposal, Fig. 5), the last two with the STABILISERS if ``stabilise``.
-    Keyword overrides switch single terms."""
+    """The paper's three models: 'sph' (Monaghan's original, Fig. 4, with the paper's
+    step), 'xsph' and 'les' (the paper's proposal, Fig. 5, with XSPH_SCHEME's step and
+    continuity; ``**PAPER_SCHEME`` gives the paper's), the last two with the STABILISERS
+    if ``stabilise``. Keyword overrides switch single terms."""
     if model == "sph":
         base = Physics(viscosity="none", artificial=True, xsph=False, les=False, wall_shear=False)
     elif model == "xsph":
-        base = Physics(viscosity="pi", artificial=False, xsph=True, les=False, wall_shear=False)
+        base = Physics(viscosity="pi", artificial=False, xsph=True, les=False, wall_shear=False,
+                       **XSPH_SCHEME)  # fmt: skip
     elif model == "les":
-        base = Physics(viscosity="pi", artificial=False, xsph=True, les=True)
+        base = Physics(viscosity="pi", artificial=False, xsph=True, les=True, **XSPH_SCHEME)
     else:
         raise ValueError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
     if model != "sph" and stabilise:

@@ -47,11 +47,14 @@ def test_overflow_flags_print_their_names():
 def test_clumping_stops_the_run_and_names_the_remedy_only_where_xsph_runs():
     """A cell capacity grown past MAX_CROWDING times what water at rest needs stops the
     run; with XSPH the line names the step and continuity that carried the clumping
-    runs of docs/stability.md through, and without XSPH (`sph`) it does not."""
+    runs of docs/stability.md through where the run has the paper's instead, and with
+    the presets' own (`les`) or without XSPH (`sph`) it does not."""
     from jaxsph.driver import SimulationError, adapt
+    from jaxsph.state import PAPER_SCHEME
 
-    for model, hinted in (("les", True), ("sph", False)):
-        config = jaxsph.dam_break(nx=4, model=model).config
+    for model, scheme, hinted in (("les", PAPER_SCHEME, True), ("les", {}, False),
+                                  ("sph", {}, False)):  # fmt: skip
+        config = jaxsph.dam_break(nx=4, model=model, physics_overrides=scheme).config
         crowded = config.replace(cell_cap=10**4)
         with pytest.raises(SimulationError, match="particles are clumping") as e:
             adapt(crowded, int(Overflow.CELL))

@@ -72,13 +72,16 @@ def test_gradcheck_ad_matches_finite_differences(tmp_path):
 @pytest.mark.slow
 def test_synthetic_twin_recovers_cs(tmp_path):
     """The fit loop against a twin, in forward mode (half the time of reverse mode
-    here; both are checked against finite differences by the gradcheck test)."""
+    here; both are checked against finite differences by the gradcheck test), with the
+    paper's step and continuity. With the `les` preset's continuity (`xsph`) the exact
+    gradient of this one run leads the same loop to 0.135 (docs/calibration.md)."""
     mode = "forward"
     out = tmp_path / "fit.json"
     rc = calibrate_main(["fit", "--method", "gradient", "--members", "1", "--nx", "6",
                          "--dt", "2e-4", "--synthetic", "0.2",
                          "--init-cs", "0.1", "--params", "cs", "--iterations", "12",
                          "--learning-rate", "0.5", "--ad-mode", mode,
+                         "--integrator", "pc", "--continuity", "particle",
                          "--json", str(out)])  # fmt: skip
     assert rc == 0
     res = json.loads(out.read_text())

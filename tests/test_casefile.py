@@ -196,14 +196,15 @@ def test_square_column_surge_stays_behind_ritters_front():
 
 
 def test_the_integrator_is_a_physics_key():
-    """[model.physics] integrator = 'verlet' builds the scene of dam_break(...,
-    physics_overrides={'integrator': 'verlet'}); the default is the paper's 'pc'."""
-    assert casefile.load("dam_break_2d.toml").scene().config.physics.integrator == "pc"
+    """[model.physics] integrator = 'pc' builds the scene of dam_break(...,
+    physics_overrides={'integrator': 'pc'}), the paper's step; the `les` preset's own is
+    'verlet'."""
+    assert casefile.load("dam_break_2d.toml").scene().config.physics.integrator == "verlet"
     case = _shipped(
-        "dam_break_2d.toml", **{'name = "les"': 'name = "les"\nphysics = { integrator = "verlet" }'}
+        "dam_break_2d.toml", **{'name = "les"': 'name = "les"\nphysics = { integrator = "pc" }'}
     )
     scene = case.scene()
     assert (
         scene.config.physics
-        == dam_break(nx=20, physics_overrides=dict(integrator="verlet")).config.physics
+        == dam_break(nx=20, physics_overrides=dict(integrator="pc")).config.physics
     )

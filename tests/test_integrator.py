@@ -106,7 +106,8 @@ def test_the_step_is_second_order(integrator):
 
 @pytest.mark.slow
 def test_still_water_at_nx20_keeps_a_small_disturbance_only_with_verlet():
-    """The settled nx = 20 tank (float64, `les`, the paper's dt = 1e-4 s), its velocities
+    """The settled nx = 20 tank (float64, `les` with the paper's continuity, the paper's
+    dt = 1e-4 s), its velocities
     set to seeded noise of 1.4e-5 sqrt(g H0) at most. The fastest sound waves grow at
     1.9/s under the predictor-corrector (modes.step_growth), so in 2 s the largest
     velocity grows over 3-fold (a scratch run: 5.4-fold); with 'verlet' it does not
@@ -117,8 +118,8 @@ def test_still_water_at_nx20_keeps_a_small_disturbance_only_with_verlet():
     start = settled.state._replace(velocity=jnp.asarray(noise * 1e-5 * v_ref / 3.0))
     growth = {}
     for integrator in ("pc", "verlet"):
-        c = settled.config.replace(physics=dataclasses.replace(settled.config.physics,
-                                                               integrator=integrator))  # fmt: skip
+        c = settled.config.replace(physics=dataclasses.replace(
+            settled.config.physics, integrator=integrator, continuity="particle"))  # fmt: skip
         sc = dataclasses.replace(settled, config=c, state=start)
         frames = simulate(sc, t_end=2.0, save_every=1.0, keep_frames=True).frames
         vmax = [float(np.max(np.linalg.norm(f["velocity"], axis=1))) for f in frames]

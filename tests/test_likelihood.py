@@ -550,7 +550,10 @@ def test_the_default_scan_fit_and_the_joint_fit_report_sigma(tmp_path):
 
     from calibrate.cli import main
 
-    small = ["--nx", "5", "--dt", "2e-4", "--members", "2", "--scan", "3", "--refine", "3"]
+    # The paper's step and continuity: with the preset's, Martin & Moyce's t0 at nx = 5
+    # has no curvature at its minimum here (t0 +- nan).
+    small = ["--nx", "5", "--dt", "2e-4", "--members", "2", "--scan", "3", "--refine", "3",
+             "--integrator", "pc", "--continuity", "particle"]  # fmt: skip
     out = tmp_path / "fit.json"
     rc = main(["fit", *small, "--data", "martin-moyce-1952-n2", "--observables",
                "front,height", "--resolution-error", "0", "--json", str(out)])  # fmt: skip

@@ -14,7 +14,8 @@ from jaxsph.integrate import advance, rollout
 from jaxsph.scenes import dam_break
 from jaxsph.scenes.base import shard
 from calibrate.front import make_observer
-sc = dam_break(nx=6, precision="float64", dt=2e-4)
+sc = dam_break(nx=6, precision="float64", dt=2e-4,
+               physics_overrides={"integrator": "pc", "continuity": "particle"})
 f = jax.jit(rollout, static_argnames=("config", "n_blocks", "observe", "remat", "budget"))
 obs = make_observer(0.5)
 a, fa, _ = f(sc.config, sc.params, sc.state, sc.walls, n_blocks=20, observe=obs)
@@ -47,8 +48,10 @@ assert int(fe) == int(fg) == 0 and int(ne) == int(ng) == 301  # and the first ta
 assert np.abs(np.asarray(e.position) - np.asarray(g2.position)).max() < 1e-12
 assert np.abs(np.asarray(e.position) - np.asarray(c.position)).max() < 1e-10
 # The XSPH continuity all-gathers v_hat over the shards, and the Verlet step's third
-# pass the velocity change: the same runs again (and the Verlet one is another step).
-for override in ({"continuity": "xsph"}, {"integrator": "verlet"}):
+# pass the velocity change: the same runs again, each alone and both (the `les`
+# preset's), each another run than the paper's.
+for override in ({"integrator": "pc", "continuity": "xsph"},
+                 {"integrator": "verlet", "continuity": "particle"}, {}):
     sx = dam_break(nx=6, precision="float64", dt=2e-4, physics_overrides=override)
     ax, fax, _ = f(sx.config, sx.params, sx.state, sx.walls, n_blocks=20, observe=obs)
     sx2 = shard(sx, 2)

@@ -15,6 +15,7 @@ import pytest
 
 from jaxsph.scenes import dam_break, hydrostatic
 from jaxsph.stability import P_BAR, V_BAR, flat_ratio, run_case, tait_energy
+from jaxsph.state import PAPER_SCHEME
 
 
 def test_tait_energy_is_the_work_of_the_pressure():
@@ -42,11 +43,14 @@ def test_flat_ratio_is_one_for_a_full_bed_and_four_for_the_column(dim):
 
 @pytest.mark.slow
 def test_the_stabilisers_keep_a_tank_at_rest_for_3_s():
-    """nx = 20, float32: the paper's model leaves rest within 1 s here; with the
-    stabilisers the same tank stayed below 1.3e-4 sqrt(g H0) to 4 s (it leaves the bar
-    at 9.3 s: docs/stability.md)."""
+    """nx = 20, float32, the paper's step and continuity: the paper's model leaves rest
+    within 1 s here; with the stabilisers the same tank stayed below 1.3e-4 sqrt(g H0)
+    to 4 s (it leaves the bar at 9.3 s: docs/stability.md). With the presets' `verlet`
+    and `xsph` it does not: 0.019 at 3 s."""
     row = run_case(dict(kind="still", dim=2, nx=20, model="les", precision="float32",
-                        t_end=3.0, scene={"stabilise": True}), frame_every=0.2)  # fmt: skip
+                        t_end=3.0, scene={"stabilise": True,
+                                          "physics_overrides": PAPER_SCHEME}),
+                   frame_every=0.2)  # fmt: skip
     assert row["error"] is None
     assert row["max_v"] < V_BAR, row["vmax_over_sqrt_gH0"]
     assert row["max_bed_pressure_error"] < P_BAR
@@ -56,9 +60,11 @@ def test_the_stabilisers_keep_a_tank_at_rest_for_3_s():
 
 @pytest.mark.slow
 def test_the_papers_les_model_leaves_rest():
-    """Without the stabilisers a tank (nx = 10) moves at more than the bar within 3 s."""
+    """Without the stabilisers a tank (nx = 10, the paper's step and continuity) moves at
+    more than the bar within 3 s."""
     row = run_case(dict(kind="still", dim=2, nx=10, model="les", precision="float32",
-                        t_end=3.0), frame_every=0.2)  # fmt: skip
+                        t_end=3.0, scene={"physics_overrides": PAPER_SCHEME}),
+                   frame_every=0.2)  # fmt: skip
     assert max(row["vmax_over_sqrt_gH0"]) > V_BAR
 
 
