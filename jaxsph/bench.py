@@ -131,7 +131,7 @@ def run_row(spec: dict) -> dict:
     from jaxsph.scenes import dam_break
 
     sc = dam_break(dim=spec["dim"], nx=spec["nx"], model=spec["model"],
-                   precision=spec["precision"])  # fmt: skip
+                   precision=spec["precision"], physics_overrides=spec.get("physics"))  # fmt: skip
     c = sc.config
     res = simulate(sc, t_end=spec["t_end"], save_every=0.05)
     tab = neighbor_table(res.scene.config, res.state, sc.walls)
@@ -237,8 +237,9 @@ def grad_ratio(scene, names, t_end: float, modes) -> dict:
     return {m: t / times[0] for m, t in zip(modes, times[1:], strict=True)}
 
 
-def matrix(quick: bool, *, nx=None, precisions=None, models=None) -> list[dict]:
-    """The rows to run; nx, precisions and models (tuples) narrow the chosen matrix."""
+def matrix(quick: bool, *, nx=None, precisions=None, models=None, physics=None) -> list[dict]:
+    """The rows to run; nx, precisions and models (tuples) narrow the chosen matrix;
+    physics (a dict of Physics overrides: integrator, continuity) goes to every row."""
     m = dict(QUICK if quick else FULL)
     for key, keep in (("2d_nx", nx), ("precisions", precisions), ("models", models)):
         if keep is not None:
@@ -257,6 +258,8 @@ def matrix(quick: bool, *, nx=None, precisions=None, models=None) -> list[dict]:
             if m["3d"]:
                 specs.append(dict(dim=3, nx=20, model=model, precision=prec,
                                   t_end=t_end(3, 20, prec), matrix=name))  # fmt: skip
+    if physics:
+        specs = [dict(s, physics=dict(physics)) for s in specs]
     return specs
 
 
@@ -346,7 +349,8 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
                  repeats: int = 3) -> dict:  # fmt: skip
     """One run (jaxsph.integrate.rollout, jitted, of the first member) against an
     ensemble of ``members`` (jaxsph.ensemble.run_ensemble: the lattice jittered by
-    0.05 dx, one vmapped call), 2D dam break, `les`, to ``t_end``: both compiled
+    0.05 dx, one vmapped call), 2D dam break, `les` with the paper's step and
+    continuity, to ``t_end``: both compiled
     first, then timed alternately ``repeats`` times in this process (the machine's
     speed drifts between runs), the fastest of each kept. Reports member-particle-steps
     per second of each and their ratio (ensemble / single; 1 means no gain from
@@ -360,8 +364,9 @@ def ensemble_row(*, nx: int, members: int, precision: str, t_end: float = ENSEMB
     from jaxsph.integrate import rollout
     from jaxsph.observables import Observer
     from jaxsph.scenes import dam_break
+    from jaxsph.state import PAPER_SCHEME
 
-    sc = dam_break(nx=nx, model="les", precision=precision)
+    sc = dam_break(nx=nx, model="les", precision=precision, physics_overrides=PAPER_SCHEME)
     c = sc.config
     n_blocks = int(math.ceil(t_end / (c.dt * c.rebuild_every)))
     steps = n_blocks * c.rebuild_every
@@ -450,27 +455,31 @@ def _versus(nx: int, scenes: dict, *, t_end: float, repeats: int) -> dict:
 
 
 def mixed_row(*, nx: int, t_end: float = ENSEMBLE_T_END, repeats: int = 3) -> dict:
-    """The 2D dam break (`les`) to ``t_end`` in precision float32 against 'mixed'
-    (float32 arithmetic over float64 positions and densities), timed alternately in
-    this process (_versus). Reports particle-steps per second of each and their ratio
-    (mixed / float32)."""
+    """The 2D dam break (`les`, the paper's step and continuity) to ``t_end`` in
+    precision float32 against 'mixed' (float32 arithmetic over float64 positions and
+    densities), timed alternately in this process (_versus). Reports particle-steps per
+    second of each and their ratio (mixed / float32)."""
     from jaxsph.scenes import dam_break
     from jaxsph.scenes.base import enable_precision
+    from jaxsph.state import PAPER_SCHEME
 
     enable_precision("mixed")
-    row = _versus(nx, {p: dam_break(nx=nx, model="les", precision=p) for p in ("float32", "mixed")},
-                  t_end=t_end, repeats=repeats)  # fmt: skip
+    scenes = {p: dam_break(nx=nx, model="les", precision=p, physics_overrides=PAPER_SCHEME)
+              for p in ("float32", "mixed")}  # fmt: skip
+    row = _versus(nx, scenes, t_end=t_end, repeats=repeats)
     ratio = row["mixed_particle_steps_per_s"] / row["float32_particle_steps_per_s"]
     return {"kind": "mixed", **row, "ratio": ratio}
 
 
 def integrator_row(*, nx: int, t_end: float = ENSEMBLE_T_END, repeats: int = 3) -> dict:
     """The 2D dam break (`les`, float32) to ``t_end`` with the paper's predictor-corrector
-    against integrator 'verlet' (Physics.integrator), timed alternately in this process
-    (_versus). Reports particle-steps per second of each and their ratio (verlet / pc)."""
+    against integrator 'verlet' (Physics.integrator), both with the paper's continuity
+    equation, timed alternately in this process (_versus). Reports particle-steps per
+    second of each and their ratio (verlet / pc)."""
     from jaxsph.scenes import dam_break
+    from jaxsph.state import PAPER_SCHEME
 
-    scenes = {k: dam_break(nx=nx, model="les", physics_overrides=dict(integrator=k))
+    scenes = {k: dam_break(nx=nx, model="les", physics_overrides=dict(PAPER_SCHEME, integrator=k))
               for k in ("pc", "verlet")}  # fmt: skip
     row = _versus(nx, scenes, t_end=t_end, repeats=repeats)
     ratio = row["verlet_particle_steps_per_s"] / row["pc_particle_steps_per_s"]
@@ -565,6 +574,10 @@ def main(a) -> int:
                               ("--integrators", a.integrators)) if on]  # fmt: skip
     if len(chosen) > 1:
         raise ValueError(f"{' and '.join(chosen)} are different benchmarks: give one")
+    scheme = [f for f, v in (("--integrator", a.integrator), ("--continuity", a.continuity))
+              if v is not None]  # fmt: skip
+    if chosen and scheme:
+        raise ValueError(f"{' and '.join(scheme)} set the matrix's rows, not {chosen[0]}'s")
     if a.members:
         return ensemble_main(a)
     if a.mixed or a.integrators:
@@ -572,8 +585,12 @@ def main(a) -> int:
     nx = _subset("nx", a.nx, (QUICK if a.quick else FULL)["2d_nx"])
     precisions = _subset("precisions", a.precisions, FULL["precisions"])
     models = _subset("models", a.models, FULL["models"])
+    physics = {k: v for k, v in (("integrator", a.integrator),
+                                 ("continuity", a.continuity)) if v is not None}  # fmt: skip
+    if physics.get("continuity") == "xsph" and "sph" in (models or FULL["models"]):
+        raise ValueError("--continuity xsph uses the XSPH velocity: give --models xsph,les")
     specs = matrix(a.quick, nx=nx and tuple(int(v) for v in nx), precisions=precisions,
-                   models=models)  # fmt: skip
+                   models=models, physics=physics)  # fmt: skip
     mach = machine()
     command = " ".join(
         ["jaxsph bench"]
@@ -581,6 +598,7 @@ def main(a) -> int:
         + ([f"--nx {a.nx}"] if a.nx else [])
         + ([f"--precisions {a.precisions}"] if a.precisions else [])
         + ([f"--models {a.models}"] if a.models else [])
+        + [f"--{k} {v}" for k, v in physics.items()]
         + ([f"--deadline {a.deadline:g}"] if a.deadline is not None else [])
     )
     rows: list[dict] = []

@@ -80,6 +80,8 @@ CASES = [
     (["jaxsph", "bench", "--models", "foo"], "--models takes a comma list from sph,xsph,les"),
     (["jaxsph", "bench", "--nx", "15"], "--nx takes a comma list from 10,20,40,80"),
     (["jaxsph", "bench", "--precisions", "float16"], "--precisions takes a comma list"),
+    (["jaxsph", "bench", "--continuity", "xsph"], "--continuity xsph uses the XSPH velocity"),
+    (["jaxsph", "bench", "--integrator", "pc", "--mixed"], "set the matrix's rows, not --mixed"),
     (FIT + ["--params", "cs,zeta"], "cannot fit 'zeta'"),
     (FIT + ["--params", "cs2"], "cannot fit 'cs2'; choose a comma list from cs, eps, t0"),
     (FIT + ["--estimator", "foo"], "--estimator: invalid choice: 'foo'"),

@@ -48,6 +48,21 @@ def test_rows_not_started_by_the_deadline_are_listed(tmp_path, capsys):
     assert "Not run (the 0 s deadline had passed): 2D nx 10 sph float32;" in md.read_text()
 
 
+def test_the_paper_step_and_continuity_reach_every_row(tmp_path):
+    """--integrator pc --continuity particle: every row builds the paper's scheme, where the
+    `les` preset alone builds verlet and xsph, and the command that is written names them."""
+    out = tmp_path / "b.json"
+    assert main(["bench", "--quick", "--deadline", "0", "--integrator", "pc", "--continuity",
+                 "particle", "--json", str(out)]) == 0  # fmt: skip
+    written = json.loads(out.read_text())
+    assert "--integrator pc --continuity particle" in written["command"]
+    for r in written["rows"]:
+        ph = dam_break(nx=4, model=r["model"], physics_overrides=r["physics"]).config.physics
+        assert (ph.integrator, ph.continuity) == ("pc", "particle")
+    ph = dam_break(nx=4, model="les").config.physics
+    assert (ph.integrator, ph.continuity) == ("verlet", "xsph")
+
+
 @pytest.mark.parametrize(
     "args,needle",
     [
