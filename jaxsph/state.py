@@ -184,8 +184,8 @@ STABILISERS = {"artificial": True, "density_diffusion": "fourtakis"}
 #: 20 % in 10 s while its energy rises, and eps = 1 and C_S = 0 at Martin & Moyce's scale
 #: stop at the impact. With these, the settled 2D tanks in float64 and `mixed` and the
 #: slab's in float64 stay at rest for 10 s, the `les` dam break holds 10 s in 2D and on
-#: the slab, and both settings run to 1 s (docs/stability.md); the fitted C_S moves by
-#: 0.07 and 0.17 sigma (docs/calibration.md).
+#: the slab, and both settings run to 1 s (docs/stability.md); the fitted C_S at nx = 10
+#: moves by 0.08-0.5 sigma, toward smaller C_S (docs/calibration.md).
 XSPH_SCHEME = {"integrator": "verlet", "continuity": "xsph"}
 #: The paper's step and continuity equation (Monaghan's predictor-corrector, and the
 #: density following each particle's own velocity).
