@@ -574,10 +574,11 @@ def main(a) -> int:
                               ("--integrators", a.integrators)) if on]  # fmt: skip
     if len(chosen) > 1:
         raise ValueError(f"{' and '.join(chosen)} are different benchmarks: give one")
-    scheme = [f for f, v in (("--integrator", a.integrator), ("--continuity", a.continuity))
-              if v is not None]  # fmt: skip
-    if chosen and scheme:
-        raise ValueError(f"{' and '.join(scheme)} set the matrix's rows, not {chosen[0]}'s")
+    physics = {k: v for k, v in (("integrator", a.integrator),
+                                 ("continuity", a.continuity)) if v is not None}  # fmt: skip
+    if chosen and physics:
+        given = " and ".join(f"--{k}" for k in physics)
+        raise ValueError(f"{given} set the matrix's rows, not {chosen[0]}'s")
     if a.members:
         return ensemble_main(a)
     if a.mixed or a.integrators:
@@ -585,8 +586,6 @@ def main(a) -> int:
     nx = _subset("nx", a.nx, (QUICK if a.quick else FULL)["2d_nx"])
     precisions = _subset("precisions", a.precisions, FULL["precisions"])
     models = _subset("models", a.models, FULL["models"])
-    physics = {k: v for k, v in (("integrator", a.integrator),
-                                 ("continuity", a.continuity)) if v is not None}  # fmt: skip
     if physics.get("continuity") == "xsph" and "sph" in (models or FULL["models"]):
         raise ValueError("--continuity xsph uses the XSPH velocity: give --models xsph,les")
     specs = matrix(a.quick, nx=nx and tuple(int(v) for v in nx), precisions=precisions,
