@@ -115,16 +115,25 @@ def energies(config, frame) -> tuple[float, float, float]:
             m * float(np.sum(tait_energy(config, frame["density"]))))  # fmt: skip
 
 
-def bed_pressure(config, frame, *, H0: float, length: float) -> float:
-    """Bed pressure over rho0 g H0: a least-squares line p(y) through the particles of
-    the middle half of the tank, extrapolated to y = 0."""
+def bed_pressure_fit(config, frame, *, H0: float, length: float) -> tuple[float, float, float]:
+    """(bed pressure, its standard error, the slope): a least-squares line p(y) through
+    the particles of the middle half of the tank, extrapolated to y = 0, over rho0 g H0;
+    the standard error of that intercept from the scatter of the particles' pressures
+    about the line, likewise; and minus the line's slope over rho0 g (1 for the
+    hydrostatic gradient)."""
     from jaxsph.physics import pressure
 
     x = np.asarray(frame["position"], float)
     p = np.asarray(pressure(config, np.asarray(frame["density"], float)))
     mid = np.abs(x[:, 0] - 0.5 * length) < 0.25 * length
-    _, p_bed = np.polyfit(x[mid, 1], p[mid], 1)
-    return float(p_bed / (config.rho0 * config.g * H0))
+    (slope, p_bed), cov = np.polyfit(x[mid, 1], p[mid], 1, cov=True)
+    ref = config.rho0 * config.g * H0
+    return float(p_bed / ref), float(np.sqrt(cov[1, 1]) / ref), float(-slope * H0 / ref)
+
+
+def bed_pressure(config, frame, *, H0: float, length: float) -> float:
+    """Bed pressure over rho0 g H0 (bed_pressure_fit's first figure)."""
+    return bed_pressure_fit(config, frame, H0=H0, length=length)[0]
 
 
 def flat_ratio(config, meta, frame) -> float:
@@ -307,6 +316,8 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
     if case["kind"] == "still":
         pb = [bed_pressure(c, f, H0=m["H0"], length=m["tank_length"]) for f in frames[1:]]
         row["bed_pressure_over_rho_g_H0"] = pb
+        _, row["bed_pressure_se_start"], row["bed_pressure_slope_start"] = bed_pressure_fit(
+            c, frames[0], H0=m["H0"], length=m["tank_length"])
         row["max_v"] = max(vmax)
         row["max_bed_pressure_error"] = max(abs(p - 1.0) for p in pb)
         row["passed"] = not failed_bars(row)
@@ -408,6 +419,56 @@ def linear_markdown(rows: list[dict]) -> str:
                      f"{r.get('omega_max', math.nan):.0f} | "
                      f"{r.get('step_growth', math.nan):.3f} at "
                      f"{r.get('dt', math.nan):g} s |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> list[dict]:
+    """The bed pressure at rest of each still tank's settled packing, once per seed:
+    2D at each nx and the 3D slab (nx = 20), relaxed in float64 as every float64 and
+    mixed tank of the matrix starts (packing.settle; one packing serves every model).
+    Each row: bed_pressure_fit's figures at the start, the depth (twice the mean height
+    of the particles) over H0, and the relaxation's wall time. done: called with the
+    rows so far after each packing."""
+    from jaxsph.scenes import hydrostatic
+
+    base.enable_precision("float64")
+    rows = []
+    for dim, n in [(2, k) for k in nx if dim2] + [(3, 20)] * dim3:
+        for seed in seeds:
+            t0 = time.perf_counter()
+            sc = hydrostatic(dim=dim, nx=n, model="les", precision="float64", settle=True,
+                             settle_seed=seed, settle_log=log)  # fmt: skip
+            c, m = sc.config, sc.meta
+            frame = {"position": sc.state.position, "density": sc.state.density}
+            p_bed, se, slope = bed_pressure_fit(c, frame, H0=m["H0"], length=m["tank_length"])
+            depth = 2.0 * float(np.mean(np.asarray(sc.state.position)[:, 1])) / m["H0"]
+            rows.append(dict(kind="packing", dim=dim, nx=n, seed=seed, bed_pressure=p_bed,
+                             bed_pressure_se=se, slope=slope, depth_over_H0=depth,
+                             wall_s=time.perf_counter() - t0))  # fmt: skip
+            print(packing_markdown(rows[-1:]).splitlines()[2], flush=True)
+            if done is not None:
+                done(rows)
+    return rows
+
+
+def packing_markdown(rows: list[dict]) -> str:
+    """packing_rows as a Markdown table, a line per packing, then one per tank: the mean
+    and sample standard deviation of its seeds' bed pressures, and how many miss the
+    bar (P_BAR)."""
+    lines = ["| tank | seed | bed pressure / (rho0 g H0) | standard error of the fit | "
+             "slope / (rho0 g) | depth / H0 | relaxation (s) |", "|" + "---|" * 7]  # fmt: skip
+    tanks: dict = {}
+    for r in rows:
+        name = f"2D nx = {r['nx']}" if r["dim"] == 2 else f"3D slab nx = {r['nx']}"
+        tanks.setdefault(name, []).append(r["bed_pressure"])
+        lines.append(f"| {name} | {r['seed']} | {r['bed_pressure']:.4f} | "
+                     f"{r['bed_pressure_se']:.4f} | {r['slope']:.4f} | "
+                     f"{r['depth_over_H0']:.4f} | {r['wall_s']:.0f} |")  # fmt: skip
+    lines += ["", "| tank | seeds | mean | sd | missing the 1 % bar |", "|---|---|---|---|---|"]
+    for name, pb in tanks.items():
+        sd = float(np.std(pb, ddof=1)) if len(pb) > 1 else math.nan
+        miss = sum(abs(v - 1.0) >= P_BAR for v in pb)
+        lines.append(f"| {name} | {len(pb)} | {np.mean(pb):.4f} | {sd:.4f} | {miss} |")
     return "\n".join(lines) + "\n"
 
 
@@ -586,6 +647,11 @@ def main(argv=None) -> int:
     p.add_argument("--glance", nargs="+", default=None, metavar="JSON",
                    help="instead of running, print the settled still tanks of these row "
                    "files at a glance: one table per scheme (docs/stability.md)")  # fmt: skip
+    p.add_argument("--packings", action="store_true",
+                   help="instead of running, settle each still tank in float64 once per "
+                   "--settle seed and print the bed pressure of each packing at rest "
+                   "(the fit and its standard error), and its mean and sd across the "
+                   "seeds")  # fmt: skip
     a = p.parse_args(argv)
     if a.glance:
         return _glance(a.glance)
@@ -648,6 +714,14 @@ def main(argv=None) -> int:
     if a.no_2d and a.no_3d:
         print("stability: --no-2d and --no-3d leave no case", file=sys.stderr)
         return 2
+    if a.packings:
+        if not seeds:
+            print("stability: --packings needs --settle SEEDS", file=sys.stderr)
+            return 2
+        packing_rows(nx=nx, seeds=seeds, dim2=not a.no_2d, dim3=not a.no_3d,
+                     log=lambda s: print("  " + s, flush=True),
+                     done=lambda rows: _write(a, rows, packing_markdown))  # fmt: skip
+        return 0
     todo = [c for c in cases(nx=nx, dim2=not a.no_2d, dim3=not a.no_3d, models=models,
                              precisions=precisions, t_end=a.t_end, scene=scene,
                              settle_seeds=seeds, dam_models=dam_models, still_scene=still)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from jaxsph.scenes import dam_break, hydrostatic
-from jaxsph.stability import P_BAR, V_BAR, flat_ratio, run_case, tait_energy
+from jaxsph.stability import P_BAR, V_BAR, bed_pressure_fit, flat_ratio, run_case, tait_energy
 from jaxsph.state import PAPER_SCHEME
 
 
@@ -39,6 +39,32 @@ def test_flat_ratio_is_one_for_a_full_bed_and_four_for_the_column(dim):
         sc = build(nx=4, dim=dim)
         frame = {"position": np.asarray(sc.state.position)}
         assert flat_ratio(sc.config, sc.meta, frame) == pytest.approx(want, rel=1e-6)
+
+
+def test_the_bed_pressure_fit_reads_the_hydrostatic_lattice_and_its_error_is_the_spread():
+    """On the still tank's lattice the densities are hydrostatic, p = rho0 g (H0 - y), so
+    the fit reads 1 at the bed and a slope of 1, with no error. With a pressure noise of
+    sd rho0 g dx added (the scatter of a settled packing at nx = 10), the standard error
+    the fit reports is the spread of its bed pressure over 400 such noises."""
+    from jaxsph.physics import pressure
+
+    sc = hydrostatic(nx=10, precision="float64")
+    c, m = sc.config, sc.meta
+    x, rho = np.asarray(sc.state.position), np.asarray(sc.state.density)
+    fit = dict(H0=m["H0"], length=m["tank_length"])
+    p_bed, se, slope = bed_pressure_fit(c, {"position": x, "density": rho}, **fit)
+    assert (p_bed, slope) == (pytest.approx(1.0, abs=1e-9), pytest.approx(1.0, abs=1e-9))
+    assert se < 1e-9
+    p = np.asarray(pressure(c, rho), float)
+    rng = np.random.default_rng(0)
+    got = []
+    for _ in range(400):
+        noisy = p + rng.normal(0.0, c.rho0 * c.g * c.dx, p.shape)
+        dens = c.rho0 * (1.0 + noisy / c.B) ** (1.0 / c.gamma)
+        got.append(bed_pressure_fit(c, {"position": x, "density": dens}, **fit))
+    beds, ses = np.asarray(got)[:, 0], np.asarray(got)[:, 1]
+    assert np.mean(beds) == pytest.approx(1.0, abs=3 * np.std(beds) / np.sqrt(400))
+    assert np.std(beds, ddof=1) == pytest.approx(np.mean(ses), rel=0.1)
 
 
 @pytest.mark.slow
@@ -239,6 +265,8 @@ def test_the_matrix_refuses_a_runs_folder_that_is_a_file_and_an_empty_matrix(tmp
     assert "does not exist" in capsys.readouterr().err
     assert main(["--no-2d", "--no-3d"]) == 2
     assert capsys.readouterr().err.strip() == "stability: --no-2d and --no-3d leave no case"
+    assert main(["--packings", "--nx", "10", "--no-3d"]) == 2
+    assert capsys.readouterr().err.strip() == "stability: --packings needs --settle SEEDS"
 
 
 def test_the_tables_at_a_glance_are_those_of_the_committed_rows(capsys):
