@@ -317,7 +317,7 @@ def run_case(case: dict, *, frame_every: float = 0.1, log=None, runs: str | None
         pb = [bed_pressure(c, f, H0=m["H0"], length=m["tank_length"]) for f in frames[1:]]
         row["bed_pressure_over_rho_g_H0"] = pb
         _, row["bed_pressure_se_start"], row["bed_pressure_slope_start"] = bed_pressure_fit(
-            c, frames[0], H0=m["H0"], length=m["tank_length"])
+            c, frames[0], H0=m["H0"], length=m["tank_length"])  # fmt: skip
         row["max_v"] = max(vmax)
         row["max_bed_pressure_error"] = max(abs(p - 1.0) for p in pb)
         row["passed"] = not failed_bars(row)
