@@ -131,6 +131,36 @@ def bed_pressure_fit(config, frame, *, H0: float, length: float) -> tuple[float,
     return float(p_bed / ref), float(np.sqrt(cov[1, 1]) / ref), float(-slope * H0 / ref)
 
 
+def kernel_moments(config, walls, frame, *, H0: float, length: float) -> tuple[float, float, float]:
+    """What sets the slope of a packing's pressure line at rest, from the SPH sums of
+    eq. (20) over the fluid of the middle half of the tank more than 2h from the bed
+    and from the highest particle (ghosts included): the means there of M_yy = sum_b
+    V_a (y_b - y_a) dW_ab/dy_a (1 in the continuum) and of H0 A_y = H0 sum_b V_a
+    dW_ab/dy_a (0 in the continuum; below 0 where the particles pack closer below than
+    above; at mid-depth, about the share of the weight that the term 2 p_a A_y carries),
+    with V_a = m / rho_a, and of the slope that the vertical force balance asks of a
+    linear pressure field there, (rho_a g + 2 p_a A_y) / M_yy, over rho0 g."""
+    import jax.numpy as jnp
+
+    from jaxsph.integrate import neighbor_table
+    from jaxsph.physics import partners, pressure
+    from jaxsph.state import State
+
+    x = jnp.asarray(frame["position"])
+    s = State(x, jnp.zeros_like(x), jnp.asarray(frame["density"]))
+    p = partners(config, s, walls, neighbor_table(config, s, walls))
+    vol = (config.mass / p.rho_a)[:, None]
+    a_y = np.asarray(jnp.sum(vol * p.pairs.grad_w[1], axis=1))
+    m_yy = np.asarray(jnp.sum(vol * -p.pairs.r_ab[1] * p.pairs.grad_w[1], axis=1))
+    xn, rho = np.asarray(x, float), np.asarray(p.rho_a, float)
+    y, h = xn[:, 1], config.h
+    inner = (np.abs(xn[:, 0] - 0.5 * length) < 0.25 * length) & (y > 2 * h)
+    inner &= y < y.max() - 2 * h
+    g = config.g
+    slope = (rho * g + 2.0 * np.asarray(pressure(config, rho)) * a_y) / m_yy / (config.rho0 * g)
+    return float(m_yy[inner].mean()), float(H0 * a_y[inner].mean()), float(slope[inner].mean())
+
+
 def bed_pressure(config, frame, *, H0: float, length: float) -> float:
     """Bed pressure over rho0 g H0 (bed_pressure_fit's first figure)."""
     return bed_pressure_fit(config, frame, H0=H0, length=length)[0]
@@ -427,7 +457,8 @@ def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> lis
     2D at each nx and the 3D slab (nx = 20), relaxed in float64 as every float64 and
     mixed tank of the matrix starts (packing.settle; one packing serves every model).
     Each row: bed_pressure_fit's figures at the start, the depth (twice the mean height
-    of the particles) over H0, and the relaxation's wall time. done: called with the
+    of the particles) over H0, kernel_moments' figures, and the relaxation's wall time
+    (the moments' too). done: called with the
     rows so far after each packing."""
     from jaxsph.scenes import hydrostatic
 
@@ -442,8 +473,11 @@ def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> lis
             frame = {"position": sc.state.position, "density": sc.state.density}
             p_bed, se, slope = bed_pressure_fit(c, frame, H0=m["H0"], length=m["tank_length"])
             depth = 2.0 * float(np.mean(np.asarray(sc.state.position)[:, 1])) / m["H0"]
+            m_yy, a_y, balance = kernel_moments(c, sc.walls, frame, H0=m["H0"],
+                                                length=m["tank_length"])  # fmt: skip
             rows.append(dict(kind="packing", dim=dim, nx=n, seed=seed, bed_pressure=p_bed,
                              bed_pressure_se=se, slope=slope, depth_over_H0=depth,
+                             moment_yy=m_yy, kernel_gradient_H0=a_y, slope_balance=balance,
                              wall_s=time.perf_counter() - t0))  # fmt: skip
             print(packing_markdown(rows[-1:]).splitlines()[2], flush=True)
             if done is not None:
@@ -453,22 +487,33 @@ def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> lis
 
 def packing_markdown(rows: list[dict]) -> str:
     """packing_rows as a Markdown table, a line per packing, then one per tank: the mean
-    and sample standard deviation of its seeds' bed pressures, and how many miss the
-    bar (P_BAR)."""
+    and sample standard deviation of its seeds' bed pressures, the mean standard error
+    of their fits (what the scatter of the particles alone would give the sd), the
+    correlation across seeds of the bed pressure with the force balance's slope, and
+    how many miss the bar (P_BAR)."""
     lines = ["| tank | seed | bed pressure / (rho0 g H0) | standard error of the fit | "
-             "slope / (rho0 g) | depth / H0 | relaxation (s) |", "|" + "---|" * 7]  # fmt: skip
+             "slope / (rho0 g) | slope of the force balance | M_yy | H0 A_y | depth / H0 | "
+             "relaxation (s) |", "|" + "---|" * 10]  # fmt: skip
     tanks: dict = {}
     for r in rows:
         name = f"2D nx = {r['nx']}" if r["dim"] == 2 else f"3D slab nx = {r['nx']}"
-        tanks.setdefault(name, []).append(r["bed_pressure"])
+        tanks.setdefault(name, []).append(r)
         lines.append(f"| {name} | {r['seed']} | {r['bed_pressure']:.4f} | "
                      f"{r['bed_pressure_se']:.4f} | {r['slope']:.4f} | "
-                     f"{r['depth_over_H0']:.4f} | {r['wall_s']:.0f} |")  # fmt: skip
-    lines += ["", "| tank | seeds | mean | sd | missing the 1 % bar |", "|---|---|---|---|---|"]
-    for name, pb in tanks.items():
+                     f"{r['slope_balance']:.4f} | {r['moment_yy']:.4f} | "
+                     f"{r['kernel_gradient_H0']:+.4f} | {r['depth_over_H0']:.4f} | "
+                     f"{r['wall_s']:.0f} |")  # fmt: skip
+    lines += ["", "| tank | seeds | mean | sd | mean standard error | correlation with the "
+              "force balance's slope | missing the 1 % bar |", "|" + "---|" * 7]  # fmt: skip
+    for name, rs in tanks.items():
+        pb = np.array([r["bed_pressure"] for r in rs])
+        balance = [r["slope_balance"] for r in rs]
         sd = float(np.std(pb, ddof=1)) if len(pb) > 1 else math.nan
-        miss = sum(abs(v - 1.0) >= P_BAR for v in pb)
-        lines.append(f"| {name} | {len(pb)} | {np.mean(pb):.4f} | {sd:.4f} | {miss} |")
+        corr = float(np.corrcoef(pb, balance)[0, 1]) if len(pb) > 2 else math.nan
+        se = np.mean([r["bed_pressure_se"] for r in rs])
+        miss = int(np.sum(np.abs(pb - 1.0) >= P_BAR))
+        lines.append(f"| {name} | {len(pb)} | {pb.mean():.4f} | {sd:.4f} | {se:.4f} | "
+                     f"{corr:.2f} | {miss} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

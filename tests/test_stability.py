@@ -14,7 +14,15 @@ import numpy as np
 import pytest
 
 from jaxsph.scenes import dam_break, hydrostatic
-from jaxsph.stability import P_BAR, V_BAR, bed_pressure_fit, flat_ratio, run_case, tait_energy
+from jaxsph.stability import (
+    P_BAR,
+    V_BAR,
+    bed_pressure_fit,
+    flat_ratio,
+    kernel_moments,
+    run_case,
+    tait_energy,
+)
 from jaxsph.state import PAPER_SCHEME
 
 
@@ -65,6 +73,40 @@ def test_the_bed_pressure_fit_reads_the_hydrostatic_lattice_and_its_error_is_the
     beds, ses = np.asarray(got)[:, 0], np.asarray(got)[:, 1]
     assert np.mean(beds) == pytest.approx(1.0, abs=3 * np.std(beds) / np.sqrt(400))
     assert np.std(beds, ddof=1) == pytest.approx(np.mean(ses), rel=0.1)
+
+
+def test_the_kernel_moments_read_a_lattice_a_squeeze_and_a_grading():
+    """kernel_moments against what the continuum gives them, within the error of the
+    lattice sums at h = 1.3 dx. On the still tank's square lattice the kernel sum has
+    no gradient (A_y = 0 by symmetry) and M_yy is the lattice sum of the continuum's 1
+    (1.008). Squeezed in height by s = 0.98 at the same volumes, the particles are 1/s
+    as many per area: M_yy grows by 1/s and the force balance asks a slope s times
+    smaller (both 1.0023 times the continuum's). Graded, the rows at y = y0 (1 + b y0 /
+    H0) with y0 the lattice's, the particles' number per area times V_a falls as 1 / (1
+    + 2 b y0 / H0), so H0 A_y = -2 b / (1 + 2 b y0 / H0)^3: the sum reads 1.09 times
+    that at b = 0.02, the lattice quadrature of the kernel's second derivative."""
+    sc = hydrostatic(nx=20, precision="float64")
+    c, m = sc.config, sc.meta
+    x, rho = np.asarray(sc.state.position), np.asarray(sc.state.density)
+    H0, length = m["H0"], m["tank_length"]
+
+    def moments(y):
+        frame = {"position": np.stack([x[:, 0], y], 1), "density": rho}
+        return kernel_moments(c, sc.walls, frame, H0=H0, length=length)
+
+    m_yy, a_y, slope = moments(x[:, 1])
+    assert m_yy == pytest.approx(1.0, abs=0.01) and abs(a_y) < 1e-9
+    assert slope == pytest.approx(np.mean(rho / c.rho0) / m_yy, rel=1e-4)
+    s = 0.98
+    m2, a2, slope2 = moments(s * x[:, 1])
+    assert m2 / m_yy == pytest.approx(1 / s, rel=3e-3) and abs(a2) < 1e-9
+    assert slope2 / slope == pytest.approx(s, rel=3e-3)
+    b = 0.02
+    y = x[:, 1] * (1 + b * x[:, 1] / H0)
+    inner = (np.abs(x[:, 0] - 0.5 * length) < 0.25 * length) & (y > 2 * c.h)
+    inner &= y < y.max() - 2 * c.h
+    want = np.mean(-2 * b / (1 + 2 * b * x[inner, 1] / H0) ** 3)
+    assert moments(y)[1] == pytest.approx(want, rel=0.12)
 
 
 @pytest.mark.slow
