@@ -131,6 +131,25 @@ def bed_pressure_fit(config, frame, *, H0: float, length: float) -> tuple[float,
     return float(p_bed / ref), float(np.sqrt(cov[1, 1]) / ref), float(-slope * H0 / ref)
 
 
+def load_ratio(config, meta, frame) -> float:
+    """The pressure of the water's lower half over the weight it carries, with no line
+    fitted: the mean, over the particles of the middle half of the tank below H0 / 2,
+    of p_a over the weight per unit bed area of the fluid above y_a (the particles
+    higher than a, and half of those at its height). 1 where the pressure carries the
+    load, as at rest in the continuum."""
+    from jaxsph.physics import pressure
+
+    x = np.asarray(frame["position"], float)
+    p = np.asarray(pressure(config, np.asarray(frame["density"], float)))
+    length = meta["tank_length"]
+    bed = length * (meta["tank_width"] if config.dim == 3 else 1.0)
+    y = np.sort(x[:, 1])
+    lo, hi = np.searchsorted(y, x[:, 1], "left"), np.searchsorted(y, x[:, 1], "right")
+    load = config.mass * config.g * (len(y) - hi + 0.5 * (hi - lo)) / bed
+    low = (np.abs(x[:, 0] - 0.5 * length) < 0.25 * length) & (x[:, 1] < 0.5 * meta["H0"])
+    return float(np.mean(p[low] / load[low]))
+
+
 def kernel_moments(config, walls, frame, *, H0: float, length: float) -> tuple[float, float, float]:
     """What sets the slope of a packing's pressure line at rest, from the SPH sums of
     eq. (20) over the fluid of the middle half of the tank more than 2h from the bed
@@ -456,10 +475,10 @@ def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> lis
     """The bed pressure at rest of each still tank's settled packing, once per seed:
     2D at each nx and the 3D slab (nx = 20), relaxed in float64 as every float64 and
     mixed tank of the matrix starts (packing.settle; one packing serves every model).
-    Each row: bed_pressure_fit's figures at the start, the depth (twice the mean height
-    of the particles) over H0, kernel_moments' figures, and the relaxation's wall time
-    (the moments' too). done: called with the
-    rows so far after each packing."""
+    Each row: bed_pressure_fit's figures at the start, load_ratio's, the depth (twice
+    the mean height of the particles) over H0, kernel_moments' figures, and the wall
+    time of the relaxation and the figures. done: called with the rows so far after
+    each packing."""
     from jaxsph.scenes import hydrostatic
 
     base.enable_precision("float64")
@@ -476,9 +495,9 @@ def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> lis
             m_yy, a_y, balance = kernel_moments(c, sc.walls, frame, H0=m["H0"],
                                                 length=m["tank_length"])  # fmt: skip
             rows.append(dict(kind="packing", dim=dim, nx=n, seed=seed, bed_pressure=p_bed,
-                             bed_pressure_se=se, slope=slope, depth_over_H0=depth,
-                             moment_yy=m_yy, kernel_gradient_H0=a_y, slope_balance=balance,
-                             wall_s=time.perf_counter() - t0))  # fmt: skip
+                             bed_pressure_se=se, slope=slope, load_ratio=load_ratio(c, m, frame),
+                             depth_over_H0=depth, moment_yy=m_yy, kernel_gradient_H0=a_y,
+                             slope_balance=balance, wall_s=time.perf_counter() - t0))  # fmt: skip
             print(packing_markdown(rows[-1:]).splitlines()[2], flush=True)
             if done is not None:
                 done(rows)
@@ -489,22 +508,23 @@ def packing_markdown(rows: list[dict]) -> str:
     """packing_rows as a Markdown table, a line per packing, then one per tank: the mean
     and sample standard deviation of its seeds' bed pressures, the mean standard error
     of their fits (what the scatter of the particles alone would give the sd), the
-    correlation across seeds of the bed pressure with the force balance's slope, and
-    how many miss the bar (P_BAR)."""
+    correlation across seeds of the bed pressure with the force balance's slope, the
+    mean of load_ratio, and how many miss the bar (P_BAR)."""
     lines = ["| tank | seed | bed pressure / (rho0 g H0) | standard error of the fit | "
-             "slope / (rho0 g) | slope of the force balance | M_yy | H0 A_y | depth / H0 | "
-             "relaxation (s) |", "|" + "---|" * 10]  # fmt: skip
+             "slope / (rho0 g) | pressure / load, lower half | slope of the force balance | "
+             "M_yy | H0 A_y | depth / H0 | relaxation (s) |", "|" + "---|" * 11]  # fmt: skip
     tanks: dict = {}
     for r in rows:
         name = f"2D nx = {r['nx']}" if r["dim"] == 2 else f"3D slab nx = {r['nx']}"
         tanks.setdefault(name, []).append(r)
         lines.append(f"| {name} | {r['seed']} | {r['bed_pressure']:.4f} | "
-                     f"{r['bed_pressure_se']:.4f} | {r['slope']:.4f} | "
+                     f"{r['bed_pressure_se']:.4f} | {r['slope']:.4f} | {r['load_ratio']:.4f} | "
                      f"{r['slope_balance']:.4f} | {r['moment_yy']:.4f} | "
                      f"{r['kernel_gradient_H0']:+.4f} | {r['depth_over_H0']:.4f} | "
                      f"{r['wall_s']:.0f} |")  # fmt: skip
     lines += ["", "| tank | seeds | mean | sd | mean standard error | correlation with the "
-              "force balance's slope | missing the 1 % bar |", "|" + "---|" * 7]  # fmt: skip
+              "force balance's slope | mean pressure / load | missing the 1 % bar |",
+              "|" + "---|" * 8]  # fmt: skip
     for name, rs in tanks.items():
         pb = np.array([r["bed_pressure"] for r in rs])
         balance = [r["slope_balance"] for r in rs]
@@ -512,8 +532,9 @@ def packing_markdown(rows: list[dict]) -> str:
         corr = float(np.corrcoef(pb, balance)[0, 1]) if len(pb) > 2 else math.nan
         se = np.mean([r["bed_pressure_se"] for r in rs])
         miss = int(np.sum(np.abs(pb - 1.0) >= P_BAR))
+        load = np.mean([r["load_ratio"] for r in rs])
         lines.append(f"| {name} | {len(pb)} | {pb.mean():.4f} | {sd:.4f} | {se:.4f} | "
-                     f"{corr:.2f} | {miss} |")  # fmt: skip
+                     f"{corr:.2f} | {load:.4f} | {miss} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -20,6 +20,7 @@ from jaxsph.stability import (
     bed_pressure_fit,
     flat_ratio,
     kernel_moments,
+    load_ratio,
     run_case,
     tait_energy,
 )
@@ -73,6 +74,22 @@ def test_the_bed_pressure_fit_reads_the_hydrostatic_lattice_and_its_error_is_the
     beds, ses = np.asarray(got)[:, 0], np.asarray(got)[:, 1]
     assert np.mean(beds) == pytest.approx(1.0, abs=3 * np.std(beds) / np.sqrt(400))
     assert np.std(beds, ddof=1) == pytest.approx(np.mean(ses), rel=0.1)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_load_ratio_is_one_on_the_hydrostatic_lattice_and_follows_the_pressure(dim):
+    """On the still tank's lattice each row's pressure, rho0 g (H0 - y), is the weight of
+    the rows above it and half its own per unit bed area: the ratio reads 1. With every
+    pressure 2 % higher it reads 1.02."""
+    from jaxsph.physics import pressure
+
+    sc = hydrostatic(nx=10, dim=dim, precision="float64")
+    c, m = sc.config, sc.meta
+    x, rho = np.asarray(sc.state.position), np.asarray(sc.state.density)
+    assert load_ratio(c, m, {"position": x, "density": rho}) == pytest.approx(1.0, abs=1e-9)
+    p = 1.02 * np.asarray(pressure(c, rho), float)
+    dens = c.rho0 * (1.0 + p / c.B) ** (1.0 / c.gamma)
+    assert load_ratio(c, m, {"position": x, "density": dens}) == pytest.approx(1.02, abs=1e-9)
 
 
 def test_the_kernel_moments_read_a_lattice_a_squeeze_and_a_grading():
