@@ -716,8 +716,9 @@ def main(argv=None) -> int:
     p.add_argument("--packings", action="store_true",
                    help="instead of running, settle each still tank in float64 once per "
                    "--settle seed and print the bed pressure of each packing at rest "
-                   "(the fit and its standard error), and its mean and sd across the "
-                   "seeds")  # fmt: skip
+                   "(the fit and its standard error), its pressure over the load it "
+                   "carries, the kernel sums that set its slope, and the mean and sd "
+                   "across the seeds (docs/stability.md)")  # fmt: skip
     a = p.parse_args(argv)
     if a.glance:
         return _glance(a.glance)
