@@ -115,6 +115,12 @@ def energies(config, frame) -> tuple[float, float, float]:
             m * float(np.sum(tait_energy(config, frame["density"]))))  # fmt: skip
 
 
+def _middle_half(x, length: float):
+    """The particles of the middle half of a tank of this length (x: (N, d) positions),
+    away from its end walls: where every bed-pressure figure here is read."""
+    return np.abs(x[:, 0] - 0.5 * length) < 0.25 * length
+
+
 def bed_pressure_fit(config, frame, *, H0: float, length: float) -> tuple[float, float, float]:
     """(bed pressure, its standard error, the slope): a least-squares line p(y) through
     the particles of the middle half of the tank, extrapolated to y = 0, over rho0 g H0;
@@ -125,7 +131,7 @@ def bed_pressure_fit(config, frame, *, H0: float, length: float) -> tuple[float,
 
     x = np.asarray(frame["position"], float)
     p = np.asarray(pressure(config, np.asarray(frame["density"], float)))
-    mid = np.abs(x[:, 0] - 0.5 * length) < 0.25 * length
+    mid = _middle_half(x, length)
     (slope, p_bed), cov = np.polyfit(x[mid, 1], p[mid], 1, cov=True)
     ref = config.rho0 * config.g * H0
     return float(p_bed / ref), float(np.sqrt(cov[1, 1]) / ref), float(-slope * H0 / ref)
@@ -146,7 +152,7 @@ def load_ratio(config, meta, frame) -> float:
     y = np.sort(x[:, 1])
     lo, hi = np.searchsorted(y, x[:, 1], "left"), np.searchsorted(y, x[:, 1], "right")
     load = config.mass * config.g * (len(y) - hi + 0.5 * (hi - lo)) / bed
-    low = (np.abs(x[:, 0] - 0.5 * length) < 0.25 * length) & (x[:, 1] < 0.5 * meta["H0"])
+    low = _middle_half(x, length) & (x[:, 1] < 0.5 * meta["H0"])
     return float(np.mean(p[low] / load[low]))
 
 
@@ -173,8 +179,7 @@ def kernel_moments(config, walls, frame, *, H0: float, length: float) -> tuple[f
     m_yy = np.asarray(jnp.sum(vol * -p.pairs.r_ab[1] * p.pairs.grad_w[1], axis=1))
     xn, rho = np.asarray(x, float), np.asarray(p.rho_a, float)
     y, h = xn[:, 1], config.h
-    inner = (np.abs(xn[:, 0] - 0.5 * length) < 0.25 * length) & (y > 2 * h)
-    inner &= y < y.max() - 2 * h
+    inner = _middle_half(xn, length) & (y > 2 * h) & (y < y.max() - 2 * h)
     g = config.g
     slope = (rho * g + 2.0 * np.asarray(pressure(config, rho)) * a_y) / m_yy / (config.rho0 * g)
     return float(m_yy[inner].mean()), float(H0 * a_y[inner].mean()), float(slope[inner].mean())
