@@ -18,6 +18,7 @@ import os
 import re
 import tomllib
 
+from jaxsph.packing import DENSITIES
 from jaxsph.scenes.base import PRECISIONS, with_arithmetic
 from jaxsph.scenes.tank import FACES, FACES_2D, Block, BoxError, lattice_block, snap
 
@@ -215,6 +216,7 @@ class Case:
     obstacles: tuple = ()
     settle: bool = False
     settle_seed: int = 0
+    settle_densities: str = "continuity"
 
     def fail(self, key: str, problem: str):
         raise CaseError(f"{self.source}: {key}: {problem}")
@@ -245,7 +247,7 @@ class Case:
 
             try:
                 scene, _ = settle(scene, seed=self.settle_seed, log=settle_log,
-                                  reuse=settle_from)  # fmt: skip
+                                  reuse=settle_from, densities=self.settle_densities)  # fmt: skip
             except ValueError as e:
                 self.fail("start.settle", str(e))
         scene = with_arithmetic(scene, self.precision)  # a mixed scene settles in float64
@@ -330,7 +332,8 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     start = top.sub("start")
     settle = start.take("settle", _boolean, default=False)
     settle_seed = start.take("seed", _integer(minimum=0), default=0)
-    start.done(("settle", "seed"))
+    settle_densities = start.take("densities", _choice(DENSITIES), default="continuity")
+    start.done(("settle", "seed", "densities"))
     top.done(("case", "tank", "fluid", "obstacle", "model", "resolution", "time", "gauges",
               "start"))  # fmt: skip
     return Case(
@@ -339,7 +342,7 @@ def loads(text: str, *, source: str = "<case>") -> Case:
         length_scale=length_scale, model=model, stabilise=stabilise, precision=precision,
         params=params, physics=physics, c0=c0, dx=dx, dt=dt, t_end=t_end,
         save_every=save_every, gauges=gauges, obstacles=tuple(solids), settle=settle,
-        settle_seed=settle_seed,
+        settle_seed=settle_seed, settle_densities=settle_densities,
     )  # fmt: skip
 
 

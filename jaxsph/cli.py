@@ -12,7 +12,7 @@ import math
 import os
 import sys
 
-from jaxsph.packing import SettleError
+from jaxsph.packing import DENSITIES, SettleError
 from jaxsph.scenes.base import PRECISIONS, enable_precision
 
 EXIT_BAD_INPUT = 2
@@ -382,6 +382,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="seed of the jitter that --settle starts from (default: 0)",
     )
+    r.add_argument(
+        "--settle-densities",
+        choices=DENSITIES,
+        default="continuity",
+        help="how --settle moves the densities: by continuity, or set to the hydrostatic "
+        "density at each particle's height, so that the water holds the hydrostatic "
+        "pressure (default: continuity)",
+    )
     r.add_argument("--out", metavar="FILE.h5", help="output HDF5 file (.h5 or .hdf5)")
     r.add_argument(
         "--resume",
@@ -531,11 +539,14 @@ def _scene_from_args(a):
     params = {k: v for k, v in (("cs", a.cs), ("eps", a.eps)) if v is not None}
     if a.settle_seed != 0 and not a.settle:
         raise UsageError("--settle-seed needs --settle")
+    if a.settle_densities != "continuity" and not a.settle:
+        raise UsageError("--settle-densities needs --settle")
     if a.settle:
         if a.scene != "hydrostatic":
             raise UsageError(f"--settle needs water at rest (hydrostatic), not {a.scene}")
         print("settling the water at rest (jaxsph.packing.settle) ...", flush=True)
-    settle = dict(settle=True, settle_seed=a.settle_seed) if a.settle else {}
+    settle = dict(settle=True, settle_seed=a.settle_seed, settle_densities=a.settle_densities)
+    settle = settle if a.settle else {}
     scene = SCENES[a.scene](
         dim=a.dim, model=a.model, nx=nx, column_width=L, precision=a.precision, params=params,
         mirror_walls=a.walls == "mirror", physics_overrides=overrides, stabilise=a.stabilise,
@@ -607,7 +618,8 @@ def _settled(meta: dict) -> str:
         return ""
     left = s.get("escapes", -1)
     saddles = f", {left} saddle{'s' * (left != 1)} left" if left > 0 else ""
-    return (f", settled (seed {s['seed']}, {s['iterations']} iterations, largest |dv/dt| "
+    hyd = ", hydrostatic densities" if s.get("densities") == "hydrostatic" else ""
+    return (f", settled (seed {s['seed']}{hyd}, {s['iterations']} iterations, largest |dv/dt| "
             f"{s['residual']:.1e} m/s^2{saddles})")  # fmt: skip
 
 

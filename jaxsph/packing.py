@@ -101,6 +101,8 @@ SADDLE_RATIO = 4.0
 MAX_ESCAPES = 5
 #: Offset of the probes' seeds from the jitter's seed.
 SADDLE_SEED = 1000
+#: settle's ``densities``: how the densities move while the positions descend.
+DENSITIES = ("continuity", "hydrostatic")
 
 _CACHE: dict = {}
 
@@ -113,8 +115,8 @@ class SettleError(RuntimeError):
 class Settled(NamedTuple):
     """What ``settle`` did: iterations (the saddle probes' included), the largest |dv/dt|
     left at rest (m/s^2), the jitter (in dx) and seed, how far the particles' mean
-    height fell (in dx), and how many saddles the probes found and left (-1: not
-    probed)."""
+    height fell (in dx), how many saddles the probes found and left (-1: not probed),
+    and how the densities moved in the descent (settle's ``densities``)."""
 
     iterations: int
     residual: float
@@ -122,6 +124,7 @@ class Settled(NamedTuple):
     seed: int
     mean_drop_dx: float
     escapes: int = -1
+    densities: str = "continuity"
 
 
 def force_config(config: Config) -> Config:
@@ -136,10 +139,13 @@ def force_config(config: Config) -> Config:
     return config.replace(physics=ph, solid_offset=())
 
 
-def _fire_chunk(config: Config, params, walls, carry, *, dt_max):
+def _fire_chunk(config: Config, params, walls, carry, *, dt_max, depth=None):
     """CHUNK FIRE iterations with one neighbour table. carry: (x, v, rho, dt, alpha,
-    n_positive). Returns the new carry, the largest |dv/dt| at its end, the largest
-    displacement over the chunk and the table's flags."""
+    n_positive). depth: None, where the densities follow the particles by continuity,
+    or each particle's free-surface height (m), which sets its density to the
+    hydrostatic one at its height (hydrostatic_density). Returns the new carry, the
+    largest |dv/dt| at its end, the largest displacement over the chunk and the
+    table's flags."""
     x0, _, rho0 = carry[:3]
     table = neighbor_table(config, State(x0, jnp.zeros_like(x0), rho0), walls)
 
@@ -162,6 +168,10 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max):
                           FIRE_ALPHA)  # fmt: skip
         n_pos = jnp.where(downhill, n_pos + 1, 0)
         v = v + dt * a
+        if depth is not None:
+            s = boundary.reflect_into_fluid_side(config, State(x + dt * v, v, rho))
+            rho = hydrostatic_density(config, s.position[:, 1], depth)
+            return (s.position, s.velocity, rho, dt, alpha, n_pos), None
         # Continuity with the velocity the particles move at keeps rho consistent with
         # the positions, so the force stays the gradient of one energy.
         _, drho = acc_and_drho(x, v, rho)
@@ -172,6 +182,23 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max):
     x, _, rho = carry[:3]
     moved = jnp.max(jnp.linalg.norm(x - x0, axis=1))
     return carry, _rest_residual(config, params, walls, x, rho, table), moved, table.flags
+
+
+def hydrostatic_density(config: Config, y, depth):
+    """The density whose Tait pressure (eq. 22) is rho0 g (depth - y), the hydrostatic
+    pressure at height y under a free surface at ``depth`` (0 above it)."""
+    load = config.rho0 * config.g * jnp.maximum(depth - y, 0.0) / config.B
+    return config.rho0 * (1.0 + load) ** (1.0 / config.gamma)
+
+
+def surface_heights(config: Config, x, rho) -> np.ndarray:
+    """Each particle's free-surface height (m) under which its density is hydrostatic:
+    y + p / (rho0 g). The scenes start at the hydrostatic density (scenes.base), so at
+    the start this is the top of the particle's water."""
+    from jaxsph.physics import pressure
+
+    p = np.asarray(pressure(config, np.asarray(rho, float)))
+    return np.asarray(x, float)[:, 1] + p / (config.rho0 * config.g)
 
 
 def _rest_residual(config: Config, params, walls, x, rho, table=None):
@@ -195,7 +222,8 @@ def _fresh(x, rho, dt):
 
 def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
            max_iter: int = MAX_ITER, probe: bool = True, log=None,
-           reuse: str | None = None, relaxed: str | None = None):  # fmt: skip
+           reuse: str | None = None, relaxed: str | None = None,
+           densities: str = "continuity"):  # fmt: skip
     """The scene with its fluid settled into a stable equilibrium, at rest.
 
     jitter: the uniform random displacement (up to +-jitter dx in each component) of
@@ -204,6 +232,15 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
     relax again, leaving any saddle the descent stopped on (SADDLE_KICK); without it
     the lattice with jitter 0 settles into its unstable symmetric equilibrium. log: a
     callable for progress lines. max_iter bounds each descent.
+    densities: how the densities move while the positions descend. 'continuity' (the
+    default): they follow the particles by the continuity equation, and the packing
+    keeps whatever pressure its arrangement leaves (at nx = 10 the bed pressure
+    scatters by 2.4 % across seeds, at nx = 40 it reads 0.9 % high). 'hydrostatic':
+    each particle takes the hydrostatic density at its height (hydrostatic_density,
+    under the free surface of its water at the start, surface_heights), and the
+    positions move to where the discrete equations hold that pressure. The saddle
+    probes then relax by continuity as in the default, so the result is a minimum of
+    the same energy. DENSITIES.
     reuse: the HDF5 file of a run of this scene that started settled (jaxsph run, the
     stability matrix). Where its first frame is complete and it was settled with the
     same jitter and seed, that frame is the result, read instead of relaxed again: an
@@ -228,8 +265,11 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
         raise ValueError(f"jitter must be a number >= 0 (in dx), not {jitter}")
     if not tol > 0:
         raise ValueError(f"tol must be positive (m/s^2), not {tol}")
+    if densities not in DENSITIES:
+        raise ValueError(f"densities must be one of {', '.join(DENSITIES)}, not {densities!r}")
     dtype = s.position.dtype
-    kept = None if reuse is None else _recorded(reuse, scene, jitter=jitter, seed=seed)
+    kept = None if reuse is None else _recorded(reuse, scene, jitter=jitter, seed=seed,
+                                                densities=densities)  # fmt: skip
     if kept is not None and not isinstance(kept, str):
         x, rho, info = kept
         if log is not None:
@@ -244,16 +284,18 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
     # so that the packing is an equilibrium of the scene's own equations.
     prm = tuple(float(v) if k == "wall_k" else 0.0 for k, v in scene.params.as_dict().items())
     key = (cfg, prm, *(a.tobytes() for a in start), float(jitter), int(seed), float(tol),
-           bool(probe))  # fmt: skip
+           bool(probe), densities)  # fmt: skip
     if relaxed is not None:  # kept out of the cache: the file is not this call's relaxation
-        x, rho, it, residual, escapes = _relaxed_start(relaxed, scene, jitter=jitter, seed=seed)
+        x, rho, it, residual, escapes = _relaxed_start(relaxed, scene, jitter=jitter, seed=seed,
+                                                       densities=densities)  # fmt: skip
         if log is not None:
             log(f"settle: the float64 relaxation of {relaxed}, read from its first frame")
         key = (key, relaxed)
     else:
         if key not in _CACHE:
             _CACHE[key] = _relax(cfg, prm, *start, jitter=jitter, seed=seed, tol=tol,
-                                 max_iter=max_iter, probe=probe, log=log)  # fmt: skip
+                                 max_iter=max_iter, probe=probe, log=log,
+                                 densities=densities)  # fmt: skip
         x, rho, it, residual, escapes = _CACHE[key]
     if dtype != np.float64:
         pkey = (key, np.dtype(dtype).str)
@@ -266,14 +308,15 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
         it += extra
     drop = float(np.mean(np.asarray(s.position, float)[:, 1]) - np.mean(x[:, 1])) / cfg.dx
     info = Settled(iterations=it, residual=residual, jitter=float(jitter), seed=int(seed),
-                   mean_drop_dx=drop, escapes=escapes)  # fmt: skip
+                   mean_drop_dx=drop, escapes=escapes, densities=densities)  # fmt: skip
     return _settled_scene(scene, x, rho, info), info
 
 
-def start_problem(start, *, jitter: float, seed: int, float64: bool = False) -> str | None:
+def start_problem(start, *, jitter: float, seed: int, float64: bool = False,
+                  densities: str = "continuity") -> str | None:  # fmt: skip
     """Why the recorded settled start ``start`` (io.settled_start) is not one settled
-    with this jitter and seed (and, with ``float64``, not a float64 relaxation), or
-    None where it is."""
+    with this jitter, seed and densities (and, with ``float64``, not a float64
+    relaxation), or None where it is."""
     try:
         info = Settled(**start.fields)
     except TypeError:  # written by a version with other fields
@@ -282,20 +325,24 @@ def start_problem(start, *, jitter: float, seed: int, float64: bool = False) -> 
         return f"settled with jitter {info.jitter:g}, not {jitter:g}"
     if info.seed != int(seed):
         return f"settled with seed {info.seed}, not {seed}"
+    if str(info.densities) != densities:
+        return f"settled with densities {info.densities}, not {densities}"
     if float64 and start.position.dtype != np.float64:
         return f"a {start.position.dtype} run: its start is not the float64 relaxation"
     return None
 
 
-def _recorded(path: str, scene, *, jitter: float, seed: int, float64: bool = False):
+def _recorded(path: str, scene, *, jitter: float, seed: int, float64: bool = False,
+              densities: str = "continuity"):  # fmt: skip
     """(x, rho, Settled) of the settled start recorded in the run file ``path``, or the
-    reason it records none of this scene's fluid with this jitter and seed (a str)."""
+    reason it records none of this scene's fluid with this jitter, seed and densities
+    (a str)."""
     from jaxsph import io
 
     start = io.settled_start(path)
     if start is None:
         return "it records no settled start in a complete first frame"
-    why = start_problem(start, jitter=jitter, seed=seed, float64=float64)
+    why = start_problem(start, jitter=jitter, seed=seed, float64=float64, densities=densities)
     if why is not None:
         return why
     x, rho = start.position, start.density
@@ -304,14 +351,14 @@ def _recorded(path: str, scene, *, jitter: float, seed: int, float64: bool = Fal
     return x, rho, Settled(**start.fields)
 
 
-def _relaxed_start(path: str, scene, *, jitter: float, seed: int):
+def _relaxed_start(path: str, scene, *, jitter: float, seed: int, densities: str):
     """settle's ``relaxed``: the float64 relaxation recorded in the run file ``path``,
     as _relax returns it, or ValueError naming what the file lacks."""
-    kept = _recorded(path, scene, jitter=jitter, seed=seed, float64=True)
+    kept = _recorded(path, scene, jitter=jitter, seed=seed, float64=True, densities=densities)
     if isinstance(kept, str):
         raise ValueError(
-            f"{path} records no settled start of this tank with jitter {jitter:g} and seed "
-            f"{seed}: {kept}"
+            f"{path} records no settled start of this tank with jitter {jitter:g}, seed "
+            f"{seed} and densities {densities}: {kept}"
         )
     x, rho, info = kept
     return np.asarray(x), np.asarray(rho), info.iterations, info.residual, info.escapes
@@ -332,10 +379,11 @@ def _settled_scene(scene, x, rho, info: Settled):
     return dataclasses.replace(scene, config=config, state=state, meta=meta)
 
 
-def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, probe, log):
+def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, probe, log,
+           densities="continuity"):  # fmt: skip
     """FIRE from the start (x, rho, walls; prm the Params values) in float64, then the
     saddle probes if ``probe``: (x, rho, iterations, residual, escapes) as numpy arrays
-    and numbers (escapes -1 without the probes)."""
+    and numbers (escapes -1 without the probes). densities: settle's."""
     with jax.enable_x64(True):
         f64 = jnp.float64
         params = Params(*(jnp.asarray(v, f64) for v in prm))
@@ -346,10 +394,15 @@ def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, prob
             raise ValueError(f"settle needs water near rest: the largest |dv/dt| at the start is "
                              f"{start:.3g} m/s^2, above {MAX_START_RESIDUAL:g} g (a column with "
                              "a free side collapses; it does not settle)")  # fmt: skip
+        depth = None
+        if densities == "hydrostatic":
+            depth = jnp.asarray(surface_heights(cfg, x, rho), f64)
         key = jax.random.PRNGKey(seed)
         x = x + jitter * cfg.dx * jax.random.uniform(key, x.shape, f64, -1.0, 1.0)
+        if depth is not None:
+            rho = hydrostatic_density(cfg, x[:, 1], depth)
         x, rho, it, residual = _fire(cfg, params, walls, x, rho, tol=tol, max_iter=max_iter,
-                                     log=log)  # fmt: skip
+                                     log=log, depth=depth)  # fmt: skip
         _check_settled(residual, it, tol)
         if not probe:
             return x, rho, it, residual, -1
@@ -392,17 +445,18 @@ def _kick(cfg: Config, params, walls, x, rho, *, seed: int):
     return kicked.position, kicked.density
 
 
-def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=None):
+def _fire(cfg: Config, params, walls, x, rho, *, tol, max_iter, log=None, stall=None,
+          depth=None):  # fmt: skip
     """FIRE iterations in the arrays' precision until the largest |dv/dt| is below tol,
     for at most max_iter iterations, or (with ``stall``) until it has not fallen for
-    that many chunks. Returns the best (x, rho) seen as numpy arrays, the iterations
-    and that state's residual."""
+    that many chunks; ``depth`` as _fire_chunk's. Returns the best (x, rho) seen as
+    numpy arrays, the iterations and that state's residual."""
     carry = _fresh(x, rho, jnp.asarray(cfg.dt, x.dtype))
     half_skin = 0.5 * (cfg.r_list - 2.0 * cfg.h)
     it, best, since = 0, (np.inf, x, rho), 0
     while it < max_iter:
         new, res, moved, flags = _chunk(cfg, params, walls, carry,
-                                        dt_max=DT_MAX_OVER_DT * cfg.dt)  # fmt: skip
+                                        dt_max=DT_MAX_OVER_DT * cfg.dt, depth=depth)  # fmt: skip
         if int(flags):
             raise SettleError(f"settle: the neighbour table overflowed (flags {int(flags)})")
         if float(moved) > half_skin:  # a table went stale: redo the chunk, slower

@@ -44,6 +44,7 @@ import time
 import numpy as np
 
 from jaxsph.cli import HelpFormatter, UsageError, check_folder
+from jaxsph.packing import DENSITIES
 from jaxsph.scenes import base
 
 #: The still-tank bars (docs/stability.md).
@@ -392,7 +393,9 @@ def _variant(scene: dict) -> str:
     if scene.get("obstacles"):
         parts.append("box")
     if scene.get("settle"):
-        parts.append(f"settled (seed {scene.get('settle_seed', 0)})")
+        hyd = scene.get("settle_densities", "continuity") == "hydrostatic"
+        parts.append(f"settled (seed {scene.get('settle_seed', 0)}"
+                     f"{', hydrostatic densities' if hyd else ''})")  # fmt: skip
     parts += [f"{k}={v}" for k, v in {**scene.get("physics_overrides", {}),
                                       **scene.get("params", {})}.items()]  # fmt: skip
     return ", ".join(parts) or "preset"
@@ -476,10 +479,12 @@ def linear_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> list[dict]:
+def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None,
+                 densities="continuity") -> list[dict]:  # fmt: skip
     """The bed pressure at rest of each still tank's settled packing, once per seed:
     2D at each nx and the 3D slab (nx = 20), relaxed in float64 as every float64 and
-    mixed tank of the matrix starts (packing.settle; one packing serves every model).
+    mixed tank of the matrix starts (packing.settle, with its ``densities``; one
+    packing serves every model).
     Each row: bed_pressure_fit's figures at the start, load_ratio's, the depth (twice
     the mean height of the particles) over H0, kernel_moments' figures, and the wall
     time of the relaxation and the figures. done: called with the rows so far after
@@ -492,14 +497,16 @@ def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None) -> lis
         for seed in seeds:
             t0 = time.perf_counter()
             sc = hydrostatic(dim=dim, nx=n, model="les", precision="float64", settle=True,
-                             settle_seed=seed, settle_log=log)  # fmt: skip
+                             settle_seed=seed, settle_log=log,
+                             settle_densities=densities)  # fmt: skip
             c, m = sc.config, sc.meta
             frame = {"position": sc.state.position, "density": sc.state.density}
             p_bed, se, slope = bed_pressure_fit(c, frame, H0=m["H0"], length=m["tank_length"])
             depth = 2.0 * float(np.mean(np.asarray(sc.state.position)[:, 1])) / m["H0"]
             m_yy, a_y, balance = kernel_moments(c, sc.walls, frame, H0=m["H0"],
                                                 length=m["tank_length"])  # fmt: skip
-            rows.append(dict(kind="packing", dim=dim, nx=n, seed=seed, bed_pressure=p_bed,
+            rows.append(dict(kind="packing", dim=dim, nx=n, seed=seed, densities=densities,
+                             iterations=sc.meta["settled"]["iterations"], bed_pressure=p_bed,
                              bed_pressure_se=se, slope=slope, load_ratio=load_ratio(c, m, frame),
                              depth_over_H0=depth, moment_yy=m_yy, kernel_gradient_H0=a_y,
                              slope_balance=balance, wall_s=time.perf_counter() - t0))  # fmt: skip
@@ -556,7 +563,9 @@ def _glance_key(row: dict):
     more with no override beyond the scheme, or None for any other row (a box, the
     stabilisers, another dt, Params or another Physics override)."""
     sc = row.get("scene", {})
-    plain = not (sc.get("stabilise") or sc.get("dt") or sc.get("obstacles") or sc.get("params"))
+    hydrostatic = sc.get("settle_densities", "continuity") != "continuity"
+    plain = not (sc.get("stabilise") or sc.get("dt") or sc.get("obstacles") or sc.get("params")
+                 or hydrostatic)  # fmt: skip
     if (row.get("kind") != "still" or not sc.get("settle") or not plain
             or set(sc.get("physics_overrides", {})) - {"integrator", "continuity"}
             or row.get("t_end", 0) < 10):  # fmt: skip
@@ -698,6 +707,10 @@ def main(argv=None) -> int:
     p.add_argument("--settle", default=None, metavar="SEEDS",
                    help="start each still tank settled (jaxsph.packing.settle), once per "
                    "seed of this comma-separated list; --linear takes the first")  # fmt: skip
+    p.add_argument("--settle-densities", choices=DENSITIES, default="continuity",
+                   help="with --settle: how the relaxation moves the densities, by "
+                   "continuity or set to the hydrostatic density at each particle's height "
+                   "(packing.settle's densities)")  # fmt: skip
     p.add_argument("--packing", default=None, metavar="FILE.h5",
                    help="with --settle: take the float64 relaxation of each still tank "
                    "from the first frame of this float64 or mixed run of the same tank "
@@ -758,13 +771,19 @@ def main(argv=None) -> int:
         return 2
     if a.packing is not None:
         why = _packing_problem(a.packing, seeds=seeds, dims=(2,) * (not a.no_2d)
-                               + (3,) * (not a.no_3d), nx=nx)  # fmt: skip
+                               + (3,) * (not a.no_3d), nx=nx,
+                               densities=a.settle_densities)  # fmt: skip
         if why:
             print(f"stability: --packing {a.packing}: {why}", file=sys.stderr)
             return 2
     if a.runs is not None:
         os.makedirs(a.runs, exist_ok=True)
     still = {"obstacles": BOX} if a.box else {}
+    if a.settle_densities != "continuity":
+        if not seeds:
+            print("stability: --settle-densities needs --settle SEEDS", file=sys.stderr)
+            return 2
+        still["settle_densities"] = a.settle_densities
     if a.packing is not None:
         still["settle_relaxed"] = a.packing
     if a.box and any(n % 10 for n in nx):
@@ -791,7 +810,7 @@ def main(argv=None) -> int:
             print("stability: --packings needs --settle SEEDS", file=sys.stderr)
             return 2
         packing_rows(nx=nx, seeds=seeds, dim2=not a.no_2d, dim3=not a.no_3d,
-                     log=lambda s: print("  " + s, flush=True),
+                     log=lambda s: print("  " + s, flush=True), densities=a.settle_densities,
                      done=lambda rows: _write(a, rows, packing_markdown))  # fmt: skip
         return 0
     todo = [c for c in cases(nx=nx, dim2=not a.no_2d, dim3=not a.no_3d, models=models,
@@ -809,7 +828,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _packing_problem(path: str, *, seeds, dims, nx) -> str | None:
+def _packing_problem(path: str, *, seeds, dims, nx, densities="continuity") -> str | None:
     """Why the run file ``path`` cannot give --packing's float64 relaxation to the still
     tanks of dims (2: each of nx; 3: the slab) settled with ``seeds``, or None."""
     from jaxsph import io
@@ -837,7 +856,7 @@ def _packing_problem(path: str, *, seeds, dims, nx) -> str | None:
         return (f"its tank is {dim}D nx = {n} settled with seed {start.fields.get('seed')}, "
                 f"the matrix's {', '.join(f'{d}D nx = {k}' for d, k in sorted(tanks))} with "
                 f"seed {seeds[0]} (use --nx and --no-2d or --no-3d)")  # fmt: skip
-    return start_problem(start, jitter=JITTER, seed=seeds[0], float64=True)
+    return start_problem(start, jitter=JITTER, seed=seeds[0], float64=True, densities=densities)
 
 
 def _write(a, rows: list[dict], table) -> None:

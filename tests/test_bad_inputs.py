@@ -20,6 +20,7 @@ from jaxsph.cli import main as jaxsph_main
 tank_module = importlib.import_module("jaxsph.scenes.tank")
 
 RUN = ["jaxsph", "run", "dam-break"]
+STILL = ["jaxsph", "run", "hydrostatic"]
 FIT = ["calibrate", "fit"]
 MM_CASE = FIT + ["--case", "martin_moyce_n2_2d.toml", "--data", "martin-moyce-1952-n2"]
 MM_COLUMN = "martin-moyce-1952-n2-column.csv"
@@ -174,6 +175,9 @@ CASES = [
     (RUN + ["--settle"], "--settle needs water at rest (hydrostatic), not dam-break"),
     (RUN[:2] + ["hydrostatic", "--settle-seed", "3"], "--settle-seed needs --settle"),
     (RUN[:2] + ["hydrostatic", "--settle", "--settle-seed", "-1"], "must be at least 0, not -1"),
+    (STILL + ["--settle-densities", "hydrostatic"], "--settle-densities needs --settle"),
+    (STILL + ["--settle", "--settle-densities", "x"], "--settle-densities: invalid choice: 'x'"),
+    (RUN[:2] + ["{tmp}/start_densities.toml"], "start.densities: must be one of 'continuity'"),
     # jaxsph gauges: the run file, and where its series go.
     (["jaxsph", "gauges", "{tmp}/none.h5"], "cannot read {tmp}/none.h5: no such file"),
     (["jaxsph", "gauges", "{tmp}"], "it is a folder, not a run file"),
@@ -250,6 +254,7 @@ _BAD_CASES = {
     "gauge_axis": _after("t_end = 1.0", "[gauges.f]\nkind = 'front'\naxis = 'z'"),
     "settle_kind": _after("t_end = 1.0", "[start]\nsettle = 1"),
     "start_key": _after("t_end = 1.0", "[start]\njitter = 0.2"),
+    "start_densities": _after("t_end = 1.0", "[start]\nsettle = true\ndensities = 'summation'"),
     "obstacle_out": _before("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.7]"),
 }
 

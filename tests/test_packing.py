@@ -71,6 +71,48 @@ def test_settled_tank_stays_at_rest_for_10_s():
     assert vmax < 1e-6 * v_ref
 
 
+@pytest.mark.slow
+def test_hydrostatic_densities_settle_into_a_stable_packing_that_carries_its_weight():
+    """settle(densities='hydrostatic') sets each particle's density to the hydrostatic one
+    at its height while the positions relax, so the packing holds p = rho0 g (H0 - y).
+    What it must also show is the momentum balance: the pressure equals the weight of
+    the water above each particle, which the relaxation does not impose (the heights
+    are free). At nx = 6, seeds 0 and 1, the lower half's pressure over its load is
+    0.99995 and 1.0034; the default relaxation by continuity leaves 0.981 and 0.980. The
+    result is a minimum (the saddle probe falls back, and no static mode grows), and
+    a 10 s `les` run from it stays at rest with the bed pressure within 1e-6 of
+    hydrostatic."""
+    from jaxsph.packing import hydrostatic_density
+    from jaxsph.stability import bed_pressure_fit, load_ratio
+
+    for seed in (0, 1):
+        sc = hydrostatic(nx=6, model="les", precision="float64", settle=True,
+                         settle_seed=seed, settle_densities="hydrostatic")  # fmt: skip
+        c, m = sc.config, sc.meta
+        info = m["settled"]
+        assert info["densities"] == "hydrostatic" and info["escapes"] == 0
+        assert info["residual"] < 1e-6
+        y = sc.state.position[:, 1]
+        np.testing.assert_allclose(sc.state.density, hydrostatic_density(c, y, m["H0"]),
+                                   rtol=1e-12)  # fmt: skip
+        frame = {"position": sc.state.position, "density": sc.state.density}
+        assert load_ratio(c, m, frame) == pytest.approx(1.0, abs=0.005)
+        plain = hydrostatic(nx=6, model="les", precision="float64", settle=True,
+                            settle_seed=seed)  # fmt: skip
+        frame0 = {"position": plain.state.position, "density": plain.state.density}
+        assert abs(load_ratio(c, m, frame0) - 1.0) > 0.015
+    modes = linear_modes(sc)
+    static = modes.eigenvalues[np.abs(modes.eigenvalues.imag) < 1e-6]
+    assert modes.residual < 1e-6 and static.real.max() < 1e-3
+    res = simulate(sc, t_end=10.0, save_every=1.0, keep_frames=True)
+    assert res.frames[-1]["t"] == pytest.approx(10.0)
+    v_ref = math.sqrt(c.g * m["H0"])
+    vmax = max(float(np.max(np.linalg.norm(f["velocity"], axis=1))) for f in res.frames)
+    assert vmax < 1e-6 * v_ref
+    p_bed, _, _ = bed_pressure_fit(c, res.frames[-1], H0=m["H0"], length=m["tank_length"])
+    assert p_bed == pytest.approx(1.0, abs=1e-6)
+
+
 def test_settle_refuses_water_that_is_not_at_rest():
     sc = hydrostatic(nx=4)
     moving = dataclasses.replace(sc, state=sc.state._replace(velocity=sc.state.velocity + 0.1))
@@ -78,6 +120,8 @@ def test_settle_refuses_water_that_is_not_at_rest():
         settle(moving)
     with pytest.raises(ValueError, match="jitter must be a number >= 0"):
         settle(sc, jitter=-0.1)
+    with pytest.raises(ValueError, match="densities must be one of continuity, hydrostatic"):
+        settle(sc, densities="summation")
     with pytest.raises(ValueError, match="a column with a free side collapses"):
         dam_break(nx=4, settle=True)
 
@@ -96,6 +140,22 @@ def test_case_file_start_settle_is_the_settled_scene():
     np.testing.assert_array_equal(scene.state.position, ref.state.position)
     np.testing.assert_array_equal(scene.state.density, ref.state.density)
     assert scene.meta["settled"]["seed"] == 2
+
+
+def test_a_recorded_start_settled_with_other_densities_is_not_reused():
+    """A run file's settled start is read in place of a relaxation (--resume, --packing)
+    only where it was settled the same way: the densities are part of the packing."""
+    from jaxsph.io import SettledStart
+    from jaxsph.packing import Settled, start_problem
+
+    info = Settled(iterations=10, residual=1e-7, jitter=0.1, seed=0, mean_drop_dx=0.0)
+    old = SettledStart({k: v for k, v in info._asdict().items() if k != "densities"}, {},
+                       np.zeros((1, 2)), np.zeros(1))  # fmt: skip
+    assert start_problem(old, jitter=0.1, seed=0) is None  # a file from before the field
+    why = start_problem(old, jitter=0.1, seed=0, densities="hydrostatic")
+    assert why == "settled with densities continuity, not hydrostatic"
+    new = old._replace(fields=info._replace(densities="hydrostatic")._asdict())
+    assert start_problem(new, jitter=0.1, seed=0, densities="hydrostatic") is None
 
 
 def test_case_file_refuses_to_settle_a_dam_break():

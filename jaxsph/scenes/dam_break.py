@@ -32,6 +32,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
         settle_log=None,
         settle_from: str | None = None,
         settle_relaxed: str | None = None,
+        settle_densities: str = "continuity",
         obstacles=(),
     ) -> Scene:
         if dim not in (2, 3):
@@ -56,7 +57,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
             from jaxsph.packing import settle as settle_scene
 
             scene, _ = settle_scene(scene, seed=settle_seed, log=settle_log, reuse=settle_from,
-                                    relaxed=settle_relaxed)  # fmt: skip
+                                    relaxed=settle_relaxed, densities=settle_densities)  # fmt: skip
         return with_arithmetic(scene, precision)  # a mixed scene settles in float64
 
     build.__name__ = build.__qualname__ = name.replace("-", "_")
@@ -94,6 +95,8 @@ _ARGS = """
     read instead of relaxed again (packing.settle's ``reuse``). settle_relaxed: the file
     of a float64 or mixed run of this tank, settled with the same seed, whose start
     takes the place of the float64 relaxation (packing.settle's ``relaxed``).
+    settle_densities: 'continuity' or 'hydrostatic', packing.settle's ``densities``:
+    with 'hydrostatic' the settled water holds the hydrostatic pressure.
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
     the stability limit). precision: 'float32', 'float64' or 'mixed' (float32
     arithmetic over float64 positions and densities: base.with_arithmetic).
