@@ -142,8 +142,8 @@ def force_config(config: Config) -> Config:
 def _fire_chunk(config: Config, params, walls, carry, *, dt_max, depth=None):
     """CHUNK FIRE iterations with one neighbour table. carry: (x, v, rho, dt, alpha,
     n_positive). depth: None, where the densities follow the particles by continuity,
-    or each particle's free-surface height (m), which sets its density to the
-    hydrostatic one at its height (hydrostatic_density). Returns the new carry, the
+    or the depth of each particle's column (m, column_depths), which sets its density
+    to the hydrostatic one at its height (hydrostatic_density). Returns the new carry, the
     largest |dv/dt| at its end, the largest displacement over the chunk and the
     table's flags."""
     x0, _, rho0 = carry[:3]
@@ -185,16 +185,25 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max, depth=None):
 
 
 def hydrostatic_density(config: Config, y, depth):
-    """The density whose Tait pressure (eq. 22) is rho0 g (depth - y), the hydrostatic
-    pressure at height y under a free surface at ``depth`` (0 above it)."""
-    load = config.rho0 * config.g * jnp.maximum(depth - y, 0.0) / config.B
-    return config.rho0 * (1.0 + load) ** (1.0 / config.gamma)
+    """The density at height y (m, the bed at 0) of water at rest in a column that holds
+    ``depth`` m of water at rho0 (its mass per bed area over rho0): the solution of
+    dp/dy = -rho g under the Tait equation (eq. 22) whose bed pressure is the weight,
+    rho0 g depth. With r = rho / rho0 it is r^(gamma-1) = r_bed^(gamma-1) -
+    (gamma-1) rho0 g y / (gamma B), where r_bed^gamma = 1 + rho0 g depth / B, and rho0
+    above the surface, which lies below ``depth`` by the water's compression (at the
+    scenes' c0, 0.25 % of it). The scenes' lattice starts from the linear pressure
+    rho0 g (depth - y) instead, whose weight the lattice's spacing does not match."""
+    gm1 = config.gamma - 1.0
+    bed = (1.0 + config.rho0 * config.g * depth / config.B) ** (gm1 / config.gamma)
+    r = jnp.maximum(bed - gm1 * config.rho0 * config.g * y / (config.gamma * config.B), 1.0)
+    return config.rho0 * r ** (1.0 / gm1)
 
 
-def surface_heights(config: Config, x, rho) -> np.ndarray:
-    """Each particle's free-surface height (m) under which its density is hydrostatic:
-    y + p / (rho0 g). The scenes start at the hydrostatic density (scenes.base), so at
-    the start this is the top of the particle's water."""
+def column_depths(config: Config, x, rho) -> np.ndarray:
+    """The depth (m) of water at rho0 in the column of each particle, y + p / (rho0 g):
+    the scenes start at the pressure rho0 g (depth - y) (scenes.base.hydrostatic_density),
+    so at the start this is the top of the particle's water, whose weight the bed
+    carries (the particles' mass is rho0 dx^dim)."""
     from jaxsph.physics import pressure
 
     p = np.asarray(pressure(config, np.asarray(rho, float)))
@@ -236,9 +245,10 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
     default): they follow the particles by the continuity equation, and the packing
     keeps whatever pressure its arrangement leaves (at nx = 10 the bed pressure
     scatters by 2.4 % across seeds, at nx = 40 it reads 0.9 % high). 'hydrostatic':
-    each particle takes the hydrostatic density at its height (hydrostatic_density,
-    under the free surface of its water at the start, surface_heights), and the
-    positions move to where the discrete equations hold that pressure. The saddle
+    each particle takes the density of water at rest at its height (hydrostatic_density,
+    whose bed pressure is the weight of the particle's column at the start,
+    column_depths), and the positions move to where the discrete equations hold that
+    pressure. The saddle
     probes then relax by continuity as in the default, so the result is a minimum of
     the same energy. DENSITIES.
     reuse: the HDF5 file of a run of this scene that started settled (jaxsph run, the
@@ -396,7 +406,7 @@ def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, prob
                              "a free side collapses; it does not settle)")  # fmt: skip
         depth = None
         if densities == "hydrostatic":
-            depth = jnp.asarray(surface_heights(cfg, x, rho), f64)
+            depth = jnp.asarray(column_depths(cfg, x, rho), f64)
         key = jax.random.PRNGKey(seed)
         x = x + jitter * cfg.dx * jax.random.uniform(key, x.shape, f64, -1.0, 1.0)
         if depth is not None:
