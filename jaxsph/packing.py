@@ -25,10 +25,17 @@ in float32 the models with XSPH still leave rest. Precision 'mixed' (float32
 arithmetic over a float64 state, settled in float64) holds them at nx = 10, and at
 nx = 20 with the Verlet step (docs/stability.md).
 
+The densities that follow by continuity leave each packing the pressure that its
+arrangement gives: across 8 seeds at nx = 10 the bed pressure scatters by 2.4 %.
+``densities='hydrostatic'`` holds them instead at the density of water at rest at
+each particle's height (hydrostatic_density), so the positions go where the discrete
+equations carry the hydrostatic pressure; the saddle probes relax by continuity as
+before.
+
 The relaxation runs in float64 from the scene's start and constants, and the packing
 is cast to the scene's precision. Packings are cached within a process by everything
 that decides them (the force config and wall constant, the start, the jitter, seed,
-tol and the probe), so the models of one tank share one relaxation.
+tol, the probe and the densities), so the models of one tank share one relaxation.
 """
 
 from __future__ import annotations

@@ -552,20 +552,25 @@ def packing_markdown(rows: list[dict]) -> str:
 
 #: The tables of glance_markdown: a scheme (Physics.integrator, Physics.continuity)
 #: and its title. `sph` has no XSPH, so its cells of the last are "-".
-GLANCE = ((("pc", "particle"), "The paper's step (`pc`) and continuity"),
-          (("verlet", "particle"), "`--integrator verlet --continuity particle`"),
-          (("verlet", "xsph"),
-           "`--integrator verlet --continuity xsph`, the `xsph` and `les` presets'"))  # fmt: skip
+#: The tables at a glance: (step, continuity, how the start settled) and a title; a
+#: step and continuity of None is each model's preset's (PRESET_SCHEME).
+GLANCE = ((("pc", "particle", "continuity"), "The paper's step (`pc`) and continuity"),
+          (("verlet", "particle", "continuity"), "`--integrator verlet --continuity particle`"),
+          (("verlet", "xsph", "continuity"),
+           "`--integrator verlet --continuity xsph`, the `xsph` and `les` presets'"),
+          ((None, None, "hydrostatic"),
+           "Settled with `--settle-densities hydrostatic`, each model's preset (`verlet` and "
+           "`--continuity xsph` in `les` and `xsph`, `pc` in `sph`)"))  # fmt: skip
+PRESET_SCHEME = {"les": ("verlet", "xsph"), "xsph": ("verlet", "xsph"), "sph": ("pc", "particle")}
 
 
 def _glance_key(row: dict):
     """(dim, nx, precision, scheme, model, seed) of a settled still tank run for 10 s or
     more with no override beyond the scheme, or None for any other row (a box, the
-    stabilisers, another dt, Params or another Physics override)."""
+    stabilisers, another dt, Params or another Physics override). The scheme: (step,
+    continuity, the settling's densities)."""
     sc = row.get("scene", {})
-    hydrostatic = sc.get("settle_densities", "continuity") != "continuity"
-    plain = not (sc.get("stabilise") or sc.get("dt") or sc.get("obstacles") or sc.get("params")
-                 or hydrostatic)  # fmt: skip
+    plain = not (sc.get("stabilise") or sc.get("dt") or sc.get("obstacles") or sc.get("params"))
     if (row.get("kind") != "still" or not sc.get("settle") or not plain
             or set(sc.get("physics_overrides", {})) - {"integrator", "continuity"}
             or row.get("t_end", 0) < 10):  # fmt: skip
@@ -573,7 +578,8 @@ def _glance_key(row: dict):
     # The Physics the row ran, or (a row stopped before it) its overrides; a row older
     # than a Physics field ran that field's default, the paper's.
     ph = row.get("physics", sc.get("physics_overrides", {}))
-    scheme = (ph.get("integrator", "pc"), ph.get("continuity", "particle"))
+    scheme = (ph.get("integrator", "pc"), ph.get("continuity", "particle"),
+              sc.get("settle_densities", "continuity"))  # fmt: skip
     return (row["dim"], row["nx"], row["precision"], scheme,
             row["model"], sc.get("settle_seed", 0))  # fmt: skip
 
@@ -650,8 +656,9 @@ def glance_markdown(rows: list[dict]) -> str:
             for prec in ("float64", "mixed", "float32"):
                 line = [name, prec]
                 for model in ("les", "xsph", "sph"):
-                    got = cells.get((dim, nx, prec, scheme, model))
-                    line.append("-" if model == "sph" and scheme[1] == "xsph"
+                    own = PRESET_SCHEME[model] + scheme[2:] if scheme[0] is None else scheme
+                    got = cells.get((dim, nx, prec, own, model))
+                    line.append("-" if model == "sph" and own[1] == "xsph"
                                 else _glance_cell(got) if got else "not run")  # fmt: skip
                 out.append("| " + " | ".join(line) + " |")
         out.append("")
