@@ -333,6 +333,8 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     settle = start.take("settle", _boolean, default=False)
     settle_seed = start.take("seed", _integer(minimum=0), default=0)
     settle_densities = start.take("densities", _choice(DENSITIES), default="continuity")
+    if settle_densities != "continuity" and not settle:
+        start.fail("needs settle = true", "densities")
     start.done(("settle", "seed", "densities"))
     top.done(("case", "tank", "fluid", "obstacle", "model", "resolution", "time", "gauges",
               "start"))  # fmt: skip

@@ -639,7 +639,8 @@ def _resume_args(a) -> str:
 
     path = a.resume
     try:
-        stored = io.run_args(path)
+        # A file from before --settle-densities settled by continuity.
+        stored = {"settle_densities": "continuity", **io.run_args(path)}
     except ValueError as e:
         raise UsageError(f"--resume: {e}") from None
     if a.out is not None and os.path.abspath(a.out) != os.path.abspath(path):

@@ -28,9 +28,10 @@ nx = 20 with the Verlet step (docs/stability.md).
 The densities that follow by continuity leave each packing the pressure that its
 arrangement gives: across 8 seeds at nx = 10 the bed pressure scatters by 2.4 %.
 ``densities='hydrostatic'`` holds them instead at the density of water at rest at
-each particle's height (hydrostatic_density), so the positions go where the discrete
-equations carry the hydrostatic pressure; the saddle probes relax by continuity as
-before.
+each particle's height (compressible_hydrostatic_density), so the positions go where
+the discrete equations carry the hydrostatic pressure; the saddle probes relax by
+continuity as before, and a packing they move off a saddle relaxes again under the
+hydrostatic densities.
 
 The relaxation runs in float64 from the scene's start and constants, and the packing
 is cast to the scene's precision. Packings are cached within a process by everything
@@ -150,7 +151,8 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max, depth=None):
     """CHUNK FIRE iterations with one neighbour table. carry: (x, v, rho, dt, alpha,
     n_positive). depth: None, where the densities follow the particles by continuity,
     or the depth of each particle's column (m, column_depths), which sets its density
-    to the hydrostatic one at its height (hydrostatic_density). Returns the new carry, the
+    to the hydrostatic one at its height (compressible_hydrostatic_density). Returns the
+    new carry, the
     largest |dv/dt| at its end, the largest displacement over the chunk and the
     table's flags."""
     x0, _, rho0 = carry[:3]
@@ -177,7 +179,7 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max, depth=None):
         v = v + dt * a
         if depth is not None:
             s = boundary.reflect_into_fluid_side(config, State(x + dt * v, v, rho))
-            rho = hydrostatic_density(config, s.position[:, 1], depth)
+            rho = compressible_hydrostatic_density(config, s.position[:, 1], depth)
             return (s.position, s.velocity, rho, dt, alpha, n_pos), None
         # Continuity with the velocity the particles move at keeps rho consistent with
         # the positions, so the force stays the gradient of one energy.
@@ -191,7 +193,7 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max, depth=None):
     return carry, _rest_residual(config, params, walls, x, rho, table), moved, table.flags
 
 
-def hydrostatic_density(config: Config, y, depth):
+def compressible_hydrostatic_density(config: Config, y, depth):
     """The density at height y (m, the bed at 0) of water at rest in a column that holds
     ``depth`` m of water at rho0 (its mass per bed area over rho0): the solution of
     dp/dy = -rho g under the Tait equation (eq. 22) whose bed pressure is the weight,
@@ -210,7 +212,9 @@ def column_depths(config: Config, x, rho) -> np.ndarray:
     """The depth (m) of water at rho0 in the column of each particle, y + p / (rho0 g):
     the scenes start at the pressure rho0 g (depth - y) (scenes.base.hydrostatic_density),
     so at the start this is the top of the particle's water, whose weight the bed
-    carries (the particles' mass is rho0 dx^dim)."""
+    carries (the particles' mass is rho0 dx^dim). From a start at other densities (a
+    scene settled already) each particle would get a column of its own: settle refuses
+    such a start."""
     from jaxsph.physics import pressure
 
     p = np.asarray(pressure(config, np.asarray(rho, float)))
@@ -252,12 +256,14 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
     default): they follow the particles by the continuity equation, and the packing
     keeps whatever pressure its arrangement leaves (at nx = 10 the bed pressure
     scatters by 2.4 % across seeds, at nx = 40 it reads 0.9 % high). 'hydrostatic':
-    each particle takes the density of water at rest at its height (hydrostatic_density,
-    whose bed pressure is the weight of the particle's column at the start,
-    column_depths), and the positions move to where the discrete equations hold that
-    pressure. The saddle
-    probes then relax by continuity as in the default, so the result is a minimum of
-    the same energy. DENSITIES.
+    each particle takes the density of water at rest at its height
+    (compressible_hydrostatic_density, whose bed pressure is the weight of the
+    particle's column at the start, column_depths), and the positions move to where
+    the discrete equations hold that pressure. The saddle probes then relax by
+    continuity as in the default, so the result is a minimum of the energy they
+    descend; where a probe moves the packing off a saddle, it relaxes again under the
+    hydrostatic densities before the next probe. ValueError for a scene settled
+    already. DENSITIES.
     reuse: the HDF5 file of a run of this scene that started settled (jaxsph run, the
     stability matrix). Where its first frame is complete and it was settled with the
     same jitter and seed, that frame is the result, read instead of relaxed again: an
@@ -284,6 +290,9 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
         raise ValueError(f"tol must be positive (m/s^2), not {tol}")
     if densities not in DENSITIES:
         raise ValueError(f"densities must be one of {', '.join(DENSITIES)}, not {densities!r}")
+    if densities == "hydrostatic" and "settled" in scene.meta:
+        raise ValueError("densities='hydrostatic' takes each column's depth from the scene's "
+                         "own start, not from a scene settled already")  # fmt: skip
     dtype = s.position.dtype
     kept = None if reuse is None else _recorded(reuse, scene, jitter=jitter, seed=seed,
                                                 densities=densities)  # fmt: skip
@@ -417,7 +426,7 @@ def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, prob
         key = jax.random.PRNGKey(seed)
         x = x + jitter * cfg.dx * jax.random.uniform(key, x.shape, f64, -1.0, 1.0)
         if depth is not None:
-            rho = hydrostatic_density(cfg, x[:, 1], depth)
+            rho = compressible_hydrostatic_density(cfg, x[:, 1], depth)
         x, rho, it, residual = _fire(cfg, params, walls, x, rho, tol=tol, max_iter=max_iter,
                                      log=log, depth=depth)  # fmt: skip
         _check_settled(residual, it, tol)
@@ -437,6 +446,12 @@ def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, prob
             if moved <= SADDLE_RATIO * kick:  # a minimum: the particles fell back
                 return x, rho, it, residual, escapes
             x, rho, residual = x2, rho2, res2
+            if depth is not None:  # back to the hydrostatic densities from the new minimum
+                rho2 = compressible_hydrostatic_density(cfg, x2[:, 1], depth)
+                x, rho, extra, residual = _fire(cfg, params, walls, x2, rho2, tol=tol,
+                                                max_iter=max_iter, depth=depth)  # fmt: skip
+                it += extra
+                _check_settled(residual, it, tol)
         raise SettleError(f"settle: still on a saddle after {MAX_ESCAPES} escapes "
                           f"({it} iterations)")  # fmt: skip
 

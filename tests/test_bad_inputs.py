@@ -8,9 +8,11 @@ named there are written by ``_files``.
 """
 
 import importlib
+import json
 import subprocess
 import sys
 
+import h5py
 import pytest
 
 from calibrate.cli import main as calibrate_main
@@ -21,6 +23,8 @@ tank_module = importlib.import_module("jaxsph.scenes.tank")
 
 RUN = ["jaxsph", "run", "dam-break"]
 STILL = ["jaxsph", "run", "hydrostatic"]
+# --resume of a run file whose run_args predate --settle-densities (written by _files).
+OLD = ["jaxsph", "run", "--resume", "{tmp}/old.h5", "--out", "{tmp}/old.h5"]
 FIT = ["calibrate", "fit"]
 MM_CASE = FIT + ["--case", "martin_moyce_n2_2d.toml", "--data", "martin-moyce-1952-n2"]
 MM_COLUMN = "martin-moyce-1952-n2-column.csv"
@@ -178,6 +182,8 @@ CASES = [
     (STILL + ["--settle-densities", "hydrostatic"], "--settle-densities needs --settle"),
     (STILL + ["--settle", "--settle-densities", "x"], "--settle-densities: invalid choice: 'x'"),
     (RUN[:2] + ["{tmp}/start_densities.toml"], "start.densities: must be one of 'continuity'"),
+    (RUN[:2] + ["{tmp}/densities_alone.toml"], "start.densities: needs settle = true"),
+    (OLD + ["--settle", "--settle-densities", "hydrostatic"], "not --settle-densities hydrostatic"),
     # jaxsph gauges: the run file, and where its series go.
     (["jaxsph", "gauges", "{tmp}/none.h5"], "cannot read {tmp}/none.h5: no such file"),
     (["jaxsph", "gauges", "{tmp}"], "it is a folder, not a run file"),
@@ -255,6 +261,7 @@ _BAD_CASES = {
     "settle_kind": _after("t_end = 1.0", "[start]\nsettle = 1"),
     "start_key": _after("t_end = 1.0", "[start]\njitter = 0.2"),
     "start_densities": _after("t_end = 1.0", "[start]\nsettle = true\ndensities = 'summation'"),
+    "densities_alone": _after("t_end = 1.0", "[start]\ndensities = 'hydrostatic'"),
     "obstacle_out": _before("[model]", "[[obstacle]]\nposition = [0.3, 0.0]\nsize = [0.05, 0.7]"),
 }
 
@@ -267,6 +274,8 @@ def _files(tmp):
     (tmp / "backwards.csv").write_text(header + "T,Z\n0.0,1.0\n0.5,1.2\n0.4,1.3\n")
     (tmp / "nolength.csv").write_text("T,Z\n0.0,1.0\n0.5,1.2\n1.0,1.5\n")
     (tmp / "noerr.csv").write_text("t_s,h_m\n0.05,0.1\n0.1,0.08\n")
+    with h5py.File(tmp / "old.h5", "w") as f:  # a run file from before --settle-densities
+        f.attrs["run_args"] = json.dumps({"scene": "hydrostatic", "settle": True})
     for name, (line, new) in _BAD_CASES.items():
         assert _CASE.count(line + "\n") == 1, line
         (tmp / f"{name}.toml").write_text(_CASE.replace(line + "\n", new + "\n"))

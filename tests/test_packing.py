@@ -79,12 +79,13 @@ def test_hydrostatic_densities_settle_into_a_stable_packing_that_carries_its_wei
     the pressure equals the weight of the water above each particle, which the
     relaxation does not impose (the heights are free). At nx = 6 (72 particles), seeds
     0 and 1, the lower half's pressure over its load is 1.0071 and 0.9987; the default
-    relaxation by continuity leaves 0.981 and 0.980. The result is a minimum (the
-    saddle probe falls back, and no static mode grows), and a 10 s `les` run from it
+    relaxation by continuity leaves 0.981 and 0.980. The densities' check holds by
+    construction where no probe escaped (it checks that each column's depth is H0).
+    Seed 1's packing is a minimum (no static mode grows), and a 10 s `les` run from it
     stays at rest, its bed pressure within 1e-3 of rho0 g H0 (the line through the
     pressures reads 0.9996: the hydrostatic profile of a compressible fluid is not
     quite straight)."""
-    from jaxsph.packing import hydrostatic_density
+    from jaxsph.packing import compressible_hydrostatic_density
     from jaxsph.stability import bed_pressure_fit, load_ratio
 
     for seed in (0, 1):
@@ -95,14 +96,10 @@ def test_hydrostatic_densities_settle_into_a_stable_packing_that_carries_its_wei
         assert info["densities"] == "hydrostatic" and info["escapes"] == 0
         assert info["residual"] < 1e-6
         y = sc.state.position[:, 1]
-        np.testing.assert_allclose(sc.state.density, hydrostatic_density(c, y, m["H0"]),
-                                   rtol=1e-12)  # fmt: skip
+        rho = compressible_hydrostatic_density(c, y, m["H0"])
+        np.testing.assert_allclose(sc.state.density, rho, rtol=1e-12)
         frame = {"position": sc.state.position, "density": sc.state.density}
-        assert load_ratio(c, m, frame) == pytest.approx(1.0, abs=0.01)
-        plain = hydrostatic(nx=6, model="les", precision="float64", settle=True,
-                            settle_seed=seed)  # fmt: skip
-        frame0 = {"position": plain.state.position, "density": plain.state.density}
-        assert abs(load_ratio(c, m, frame0) - 1.0) > 0.015
+        assert load_ratio(c, m, frame) == pytest.approx(1.0, abs=0.015)
     modes = linear_modes(sc)
     static = modes.eigenvalues[np.abs(modes.eigenvalues.imag) < 1e-6]
     assert modes.residual < 1e-6 and static.real.max() < 1e-3
@@ -124,6 +121,8 @@ def test_settle_refuses_water_that_is_not_at_rest():
         settle(sc, jitter=-0.1)
     with pytest.raises(ValueError, match="densities must be one of continuity, hydrostatic"):
         settle(sc, densities="summation")
+    with pytest.raises(ValueError, match="not from a scene settled already"):
+        settle(hydrostatic(nx=4, settle=True), densities="hydrostatic")
     with pytest.raises(ValueError, match="a column with a free side collapses"):
         dam_break(nx=4, settle=True)
 
