@@ -122,7 +122,7 @@ def test_settle_refuses_water_that_is_not_at_rest():
     with pytest.raises(ValueError, match="densities must be one of continuity, hydrostatic"):
         settle(sc, densities="summation")
     with pytest.raises(ValueError, match="not from a scene settled already"):
-        settle(hydrostatic(nx=4, settle=True), densities="hydrostatic")
+        settle(hydrostatic(nx=4, settle=True, settle_seed=9), densities="hydrostatic")
     with pytest.raises(ValueError, match="a column with a free side collapses"):
         dam_break(nx=4, settle=True)
 

@@ -235,6 +235,7 @@ def test_settle_prints_its_progress_unless_no_progress(monkeypatch, tmp_path, ca
     from jaxsph import packing
     from jaxsph.cli import main
 
+    monkeypatch.setattr(packing, "_CACHE", {})  # a packing settled by another test
     monkeypatch.setattr(packing, "_relax", _logs_and_fails)
     case = tmp_path / "still.toml"
     case.write_text(_settled_case())
