@@ -152,9 +152,8 @@ def _fire_chunk(config: Config, params, walls, carry, *, dt_max, depth=None):
     n_positive). depth: None, where the densities follow the particles by continuity,
     or the depth of each particle's column (m, column_depths), which sets its density
     to the hydrostatic one at its height (compressible_hydrostatic_density). Returns the
-    new carry, the
-    largest |dv/dt| at its end, the largest displacement over the chunk and the
-    table's flags."""
+    new carry, the largest |dv/dt| at its end, the largest displacement over the chunk
+    and the table's flags."""
     x0, _, rho0 = carry[:3]
     table = neighbor_table(config, State(x0, jnp.zeros_like(x0), rho0), walls)
 

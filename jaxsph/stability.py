@@ -46,6 +46,7 @@ import numpy as np
 from jaxsph.cli import HelpFormatter, UsageError, check_folder
 from jaxsph.packing import DENSITIES
 from jaxsph.scenes import base
+from jaxsph.state import preset
 
 #: The still-tank bars (docs/stability.md).
 V_BAR = 0.01  # max |v| / sqrt(g H0)
@@ -550,10 +551,9 @@ def packing_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-#: The tables of glance_markdown: a scheme (Physics.integrator, Physics.continuity)
-#: and its title. `sph` has no XSPH, so its cells of the last are "-".
-#: The tables at a glance: (step, continuity, how the start settled) and a title; a
-#: step and continuity of None is each model's preset's (PRESET_SCHEME).
+#: The tables of glance_markdown: (Physics.integrator, Physics.continuity, how the
+#: start settled) and a title; a step and continuity of None is each model's preset's
+#: (PRESET_SCHEME). `sph` has no XSPH, so its cells under the XSPH continuity are "-".
 GLANCE = ((("pc", "particle", "continuity"), "The paper's step (`pc`) and continuity"),
           (("verlet", "particle", "continuity"), "`--integrator verlet --continuity particle`"),
           (("verlet", "xsph", "continuity"),
@@ -561,7 +561,7 @@ GLANCE = ((("pc", "particle", "continuity"), "The paper's step (`pc`) and contin
           ((None, None, "hydrostatic"),
            "Settled with `--settle-densities hydrostatic`, each model's preset (`verlet` and "
            "`--continuity xsph` in `les` and `xsph`, `pc` in `sph`)"))  # fmt: skip
-PRESET_SCHEME = {"les": ("verlet", "xsph"), "xsph": ("verlet", "xsph"), "sph": ("pc", "particle")}
+PRESET_SCHEME = {m: (preset(m).integrator, preset(m).continuity) for m in ("les", "xsph", "sph")}
 
 
 def _glance_key(row: dict):
