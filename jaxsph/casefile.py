@@ -18,7 +18,7 @@ import os
 import re
 import tomllib
 
-from jaxsph.packing import DENSITIES
+from jaxsph.packing import DEFAULT_DENSITIES, DENSITIES
 from jaxsph.scenes.base import PRECISIONS, with_arithmetic
 from jaxsph.scenes.tank import FACES, FACES_2D, Block, BoxError, lattice_block, snap
 
@@ -216,7 +216,7 @@ class Case:
     obstacles: tuple = ()
     settle: bool = False
     settle_seed: int = 0
-    settle_densities: str = "continuity"
+    settle_densities: str = DEFAULT_DENSITIES
 
     def fail(self, key: str, problem: str):
         raise CaseError(f"{self.source}: {key}: {problem}")
@@ -332,9 +332,10 @@ def loads(text: str, *, source: str = "<case>") -> Case:
     start = top.sub("start")
     settle = start.take("settle", _boolean, default=False)
     settle_seed = start.take("seed", _integer(minimum=0), default=0)
-    settle_densities = start.take("densities", _choice(DENSITIES), default="continuity")
-    if settle_densities != "continuity" and not settle:
+    settle_densities = start.take("densities", _choice(DENSITIES), default=None)
+    if settle_densities is not None and not settle:
         start.fail("needs settle = true", "densities")
+    settle_densities = settle_densities or DEFAULT_DENSITIES
     start.done(("settle", "seed", "densities"))
     top.done(("case", "tank", "fluid", "obstacle", "model", "resolution", "time", "gauges",
               "start"))  # fmt: skip

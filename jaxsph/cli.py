@@ -12,7 +12,7 @@ import math
 import os
 import sys
 
-from jaxsph.packing import DENSITIES, SettleError
+from jaxsph.packing import DEFAULT_DENSITIES, DENSITIES, SettleError
 from jaxsph.scenes.base import PRECISIONS, enable_precision
 
 EXIT_BAD_INPUT = 2
@@ -385,10 +385,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--settle-densities",
         choices=DENSITIES,
-        default="continuity",
-        help="how --settle moves the densities: by continuity, or set to the hydrostatic "
-        "density at each particle's height, so that the water holds the hydrostatic "
-        "pressure (default: continuity)",
+        default=None,
+        help="how --settle moves the densities: set to the hydrostatic density at each "
+        "particle's height, so that the water holds the hydrostatic pressure, or by "
+        f"continuity (default: {DEFAULT_DENSITIES})",
     )
     r.add_argument("--out", metavar="FILE.h5", help="output HDF5 file (.h5 or .hdf5)")
     r.add_argument(
@@ -539,9 +539,10 @@ def _scene_from_args(a):
     params = {k: v for k, v in (("cs", a.cs), ("eps", a.eps)) if v is not None}
     if a.settle_seed != 0 and not a.settle:
         raise UsageError("--settle-seed needs --settle")
-    if a.settle_densities != "continuity" and not a.settle:
+    if a.settle_densities is not None and not a.settle:
         raise UsageError("--settle-densities needs --settle")
     if a.settle:
+        a.settle_densities = a.settle_densities or DEFAULT_DENSITIES  # stored in run_args
         if a.scene != "hydrostatic":
             raise UsageError(f"--settle needs water at rest (hydrostatic), not {a.scene}")
         print("settling the water at rest (jaxsph.packing.settle) ...", flush=True)
@@ -639,8 +640,11 @@ def _resume_args(a) -> str:
 
     path = a.resume
     try:
-        # A file from before --settle-densities settled by continuity.
+        # A file that records no densities settled by continuity; a run that did not
+        # settle has none, whatever its file stores.
         stored = {"settle_densities": "continuity", **io.run_args(path)}
+        if not stored.get("settle"):
+            stored["settle_densities"] = None
     except ValueError as e:
         raise UsageError(f"--resume: {e}") from None
     if a.out is not None and os.path.abspath(a.out) != os.path.abspath(path):

@@ -12,10 +12,11 @@ scene's own forces at rest.
 At rest only the conservative terms act: the pressure gradient (eq. 20), gravity and
 the wall forces. The viscous terms, the eddy viscosity, XSPH and density diffusion
 vanish or do not move particles, so the relaxation compiles none of them, and one
-settled packing serves every model. The densities follow the particles by the
-continuity equation (eq. 18) integrated along the relaxation path. With them the
-pressure force is the gradient of the potential plus elastic (Tait) energy, so the
-relaxation descends that energy and stops where its gradient vanishes. That is a
+settled packing serves every model. With ``densities='continuity'`` the densities
+follow the particles by the continuity equation (eq. 18) integrated along the
+relaxation path. With them the pressure force is the gradient of the potential plus
+elastic (Tait) energy, so the relaxation descends that energy and stops where its
+gradient vanishes. That is a
 minimum, where the linearised equations have no static unstable mode, or a saddle;
 the saddle probe (SADDLE_KICK) kicks the result and relaxes again until the particles
 fall back. The result is an equilibrium of the discrete equations to ``tol``: the
@@ -27,11 +28,12 @@ nx = 20 with the Verlet step (docs/stability.md).
 
 The densities that follow by continuity leave each packing the pressure that its
 arrangement gives: across 8 seeds at nx = 10 the bed pressure scatters by 2.4 %.
-``densities='hydrostatic'`` holds them instead at the density of water at rest at
-each particle's height (compressible_hydrostatic_density), so the positions go where
-the discrete equations carry the hydrostatic pressure; the saddle probes relax by
-continuity as before, and a packing they move off a saddle relaxes again under the
-hydrostatic densities.
+``densities='hydrostatic'``, the default, holds them instead at the density of water
+at rest at each particle's height (compressible_hydrostatic_density), so the
+positions go where the discrete equations carry the hydrostatic pressure: every
+packing of 8 seeds at nx = 10, 20 and 40 reads 0.9996 rho0 g H0 at the bed. The
+saddle probes relax by continuity, and a packing they move off a saddle relaxes
+again under the hydrostatic densities.
 
 The relaxation runs in float64 from the scene's start and constants, and the packing
 is cast to the scene's precision. Packings are cached within a process by everything
@@ -109,8 +111,10 @@ SADDLE_RATIO = 4.0
 MAX_ESCAPES = 5
 #: Offset of the probes' seeds from the jitter's seed.
 SADDLE_SEED = 1000
-#: settle's ``densities``: how the densities move while the positions descend.
+#: settle's ``densities``: how the densities move while the positions descend, and
+#: the default, which holds the hydrostatic pressure at every seed (docs/stability.md).
 DENSITIES = ("continuity", "hydrostatic")
+DEFAULT_DENSITIES = "hydrostatic"
 
 _CACHE: dict = {}
 
@@ -132,7 +136,7 @@ class Settled(NamedTuple):
     seed: int
     mean_drop_dx: float
     escapes: int = -1
-    densities: str = "continuity"
+    densities: str = "continuity"  # what a start recorded without the field settled by
 
 
 def force_config(config: Config) -> Config:
@@ -242,7 +246,7 @@ def _fresh(x, rho, dt):
 def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
            max_iter: int = MAX_ITER, probe: bool = True, log=None,
            reuse: str | None = None, relaxed: str | None = None,
-           densities: str = "continuity"):  # fmt: skip
+           densities: str = DEFAULT_DENSITIES):  # fmt: skip
     """The scene with its fluid settled into a stable equilibrium, at rest.
 
     jitter: the uniform random displacement (up to +-jitter dx in each component) of
@@ -251,18 +255,17 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
     relax again, leaving any saddle the descent stopped on (SADDLE_KICK); without it
     the lattice with jitter 0 settles into its unstable symmetric equilibrium. log: a
     callable for progress lines. max_iter bounds each descent.
-    densities: how the densities move while the positions descend. 'continuity' (the
-    default): they follow the particles by the continuity equation, and the packing
-    keeps whatever pressure its arrangement leaves (at nx = 10 the bed pressure
-    scatters by 2.4 % across seeds, at nx = 40 it reads 0.9 % high). 'hydrostatic':
-    each particle takes the density of water at rest at its height
-    (compressible_hydrostatic_density, whose bed pressure is the weight of the
-    particle's column at the start, column_depths), and the positions move to where
-    the discrete equations hold that pressure. The saddle probes then relax by
-    continuity as in the default, so the result is a minimum of the energy they
-    descend; where a probe moves the packing off a saddle, it relaxes again under the
-    hydrostatic densities before the next probe. ValueError for a scene settled
-    already. DENSITIES.
+    densities: how the densities move while the positions descend. 'hydrostatic'
+    (the default, DEFAULT_DENSITIES): each particle takes the density of water at rest
+    at its height (compressible_hydrostatic_density, whose bed pressure is the weight
+    of the particle's column at the start, column_depths), and the positions move to
+    where the discrete equations hold that pressure. The saddle probes then relax by
+    continuity, so the result is a minimum of the energy they descend; where a probe
+    moves the packing off a saddle, it relaxes again under the hydrostatic densities
+    before the next probe. ValueError for a scene settled already. 'continuity': the
+    densities follow the particles by the continuity equation, and the packing keeps
+    whatever pressure its arrangement leaves (at nx = 10 the bed pressure scatters by
+    2.4 % across seeds, at nx = 40 it reads 0.9 % high). DENSITIES.
     reuse: the HDF5 file of a run of this scene that started settled (jaxsph run, the
     stability matrix). Where its first frame is complete and it was settled with the
     same jitter and seed, that frame is the result, read instead of relaxed again: an
@@ -291,7 +294,8 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
         raise ValueError(f"densities must be one of {', '.join(DENSITIES)}, not {densities!r}")
     if densities == "hydrostatic" and "settled" in scene.meta:
         raise ValueError("densities='hydrostatic' takes each column's depth from the scene's "
-                         "own start, not from a scene settled already")  # fmt: skip
+                         "own start, not from a scene settled already (densities="
+                         "'continuity' settles it again)")  # fmt: skip
     dtype = s.position.dtype
     kept = None if reuse is None else _recorded(reuse, scene, jitter=jitter, seed=seed,
                                                 densities=densities)  # fmt: skip
@@ -337,8 +341,8 @@ def settle(scene, *, jitter: float = JITTER, seed: int = 0, tol: float = TOL,
     return _settled_scene(scene, x, rho, info), info
 
 
-def start_problem(start, *, jitter: float, seed: int, float64: bool = False,
-                  densities: str = "continuity") -> str | None:  # fmt: skip
+def start_problem(start, *, jitter: float, seed: int, densities: str,
+                  float64: bool = False) -> str | None:  # fmt: skip
     """Why the recorded settled start ``start`` (io.settled_start) is not one settled
     with this jitter, seed and densities (and, with ``float64``, not a float64
     relaxation), or None where it is."""
@@ -357,8 +361,8 @@ def start_problem(start, *, jitter: float, seed: int, float64: bool = False,
     return None
 
 
-def _recorded(path: str, scene, *, jitter: float, seed: int, float64: bool = False,
-              densities: str = "continuity"):  # fmt: skip
+def _recorded(path: str, scene, *, jitter: float, seed: int, densities: str,
+              float64: bool = False):  # fmt: skip
     """(x, rho, Settled) of the settled start recorded in the run file ``path``, or the
     reason it records none of this scene's fluid with this jitter, seed and densities
     (a str)."""
@@ -405,7 +409,7 @@ def _settled_scene(scene, x, rho, info: Settled):
 
 
 def _relax(cfg: Config, prm, x, rho, walls, *, jitter, seed, tol, max_iter, probe, log,
-           densities="continuity"):  # fmt: skip
+           densities):  # fmt: skip
     """FIRE from the start (x, rho, walls; prm the Params values) in float64, then the
     saddle probes if ``probe``: (x, rho, iterations, residual, escapes) as numpy arrays
     and numbers (escapes -1 without the probes). densities: settle's."""

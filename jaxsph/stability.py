@@ -44,7 +44,7 @@ import time
 import numpy as np
 
 from jaxsph.cli import HelpFormatter, UsageError, check_folder
-from jaxsph.packing import DENSITIES
+from jaxsph.packing import DEFAULT_DENSITIES, DENSITIES
 from jaxsph.scenes import base
 from jaxsph.state import preset
 
@@ -481,7 +481,7 @@ def linear_markdown(rows: list[dict]) -> str:
 
 
 def packing_rows(*, nx, seeds, dim2=True, dim3=True, log=None, done=None,
-                 densities="continuity") -> list[dict]:  # fmt: skip
+                 densities=DEFAULT_DENSITIES) -> list[dict]:  # fmt: skip
     """The bed pressure at rest of each still tank's settled packing, once per seed:
     2D at each nx and the 3D slab (nx = 20), relaxed in float64 as every float64 and
     mixed tank of the matrix starts (packing.settle, with its ``densities``; one
@@ -559,8 +559,8 @@ GLANCE = ((("pc", "particle", "continuity"), "The paper's step (`pc`) and contin
           (("verlet", "xsph", "continuity"),
            "`--integrator verlet --continuity xsph`, the `xsph` and `les` presets'"),
           ((None, None, "hydrostatic"),
-           "Settled with `--settle-densities hydrostatic`, each model's preset (`verlet` and "
-           "`--continuity xsph` in `les` and `xsph`, `pc` in `sph`)"))  # fmt: skip
+           "Settled with hydrostatic densities, `--settle`'s default, each model's preset "
+           "(`verlet` and `--continuity xsph` in `les` and `xsph`, `pc` in `sph`)"))  # fmt: skip
 PRESET_SCHEME = {m: (preset(m).integrator, preset(m).continuity) for m in ("les", "xsph", "sph")}
 
 
@@ -627,7 +627,8 @@ def _glance_cell(rows: list[dict]) -> str:
         v = [r.get("max_v", math.inf) for r in others]
         fails = [r for r in others if not r["passed"]]
         seeds = ", ".join(str(k) for k in sorted(main) if k != 0)
-        txt += f"; seeds {seeds}: {_sci(min(v))} to {_sci(max(v))}"
+        span = _sci(v[0]) if len(v) == 1 else f"{_sci(min(v))} to {_sci(max(v))}"
+        txt += f"; seed{'s' * (len(v) > 1)} {seeds}: {span}"
         if fails:
             failed = sorted(
                 {b for r in fails for b in failed_bars(r)}, key=["v", "p", "out", "stopped"].index
@@ -714,10 +715,10 @@ def main(argv=None) -> int:
     p.add_argument("--settle", default=None, metavar="SEEDS",
                    help="start each still tank settled (jaxsph.packing.settle), once per "
                    "seed of this comma-separated list; --linear takes the first")  # fmt: skip
-    p.add_argument("--settle-densities", choices=DENSITIES, default="continuity",
-                   help="with --settle: how the relaxation moves the densities, by "
-                   "continuity or set to the hydrostatic density at each particle's height "
-                   "(packing.settle's densities)")  # fmt: skip
+    p.add_argument("--settle-densities", choices=DENSITIES, default=None,
+                   help="with --settle: how the relaxation moves the densities, set to the "
+                   "hydrostatic density at each particle's height or by continuity "
+                   f"(packing.settle's densities; default: {DEFAULT_DENSITIES})")  # fmt: skip
     p.add_argument("--packing", default=None, metavar="FILE.h5",
                    help="with --settle: take the float64 relaxation of each still tank "
                    "from the first frame of this float64 or mixed run of the same tank "
@@ -771,6 +772,10 @@ def main(argv=None) -> int:
     if bad or not (a.t_end > 0 and a.frame_every > 0 and (a.dt is None or 0 < a.dt < a.t_end)):
         print(f"stability: bad choice {bad or 't-end/frame-every/dt'}", file=sys.stderr)
         return 2
+    if a.settle_densities is not None and not seeds:
+        print("stability: --settle-densities needs --settle SEEDS", file=sys.stderr)
+        return 2
+    a.settle_densities = a.settle_densities or DEFAULT_DENSITIES
     try:
         check_folder(a.runs, option="--runs")
     except UsageError as e:
@@ -786,10 +791,7 @@ def main(argv=None) -> int:
     if a.runs is not None:
         os.makedirs(a.runs, exist_ok=True)
     still = {"obstacles": BOX} if a.box else {}
-    if a.settle_densities != "continuity":
-        if not seeds:
-            print("stability: --settle-densities needs --settle SEEDS", file=sys.stderr)
-            return 2
+    if seeds:  # every row records its densities
         still["settle_densities"] = a.settle_densities
     if a.packing is not None:
         still["settle_relaxed"] = a.packing
@@ -835,7 +837,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _packing_problem(path: str, *, seeds, dims, nx, densities="continuity") -> str | None:
+def _packing_problem(path: str, *, seeds, dims, nx, densities: str) -> str | None:
     """Why the run file ``path`` cannot give --packing's float64 relaxation to the still
     tanks of dims (2: each of nx; 3: the slab) settled with ``seeds``, or None."""
     from jaxsph import io

@@ -22,7 +22,9 @@ OMEGA_DT = 0.6
 def wave():
     """A settled still tank (an equilibrium of the discrete equations; nx = 4, `les`
     with C_S = 0, whose nu_t is second order at rest) and its fastest sound wave."""
-    sc = hydrostatic(nx=4, model="les", precision="float64", settle=True).with_params(cs=0.0)
+    sc = hydrostatic(
+        nx=4, model="les", precision="float64", settle=True, settle_densities="continuity"
+    ).with_params(cs=0.0)
     modes = linear_modes(sc, vectors=True)
     i = int(np.argmax(modes.eigenvalues.imag))
     c = sc.config
@@ -112,7 +114,9 @@ def test_still_water_at_nx20_keeps_a_small_disturbance_only_with_verlet():
     1.9/s under the predictor-corrector (modes.step_growth), so in 2 s the largest
     velocity grows over 3-fold (a scratch run: 5.4-fold); with 'verlet' it does not
     grow (0.8-fold)."""
-    settled = hydrostatic(nx=20, model="les", precision="float64", settle=True)
+    settled = hydrostatic(
+        nx=20, model="les", precision="float64", settle=True, settle_densities="continuity"
+    )
     v_ref = np.sqrt(settled.config.g * settled.meta["H0"])
     noise = np.random.default_rng(1).standard_normal(settled.state.velocity.shape)
     start = settled.state._replace(velocity=jnp.asarray(noise * 1e-5 * v_ref / 3.0))

@@ -165,6 +165,7 @@ def test_settled_water_around_a_box_stays_at_rest_for_10_s_in_xsph():
 
     row = run_case(dict(kind="still", dim=2, nx=10, model="xsph", precision="float64",
                         t_end=10.0, scene={"obstacles": BOX, "settle": True,
+                                           "settle_densities": "continuity",
                                            "physics_overrides": {"obstacle_backstop": False}}),
                    frame_every=0.5)  # fmt: skip
     assert row["error"] is None
@@ -183,7 +184,7 @@ def test_with_the_backstop_a_box_packing_that_stalled_settles_and_stays_at_rest(
     10 s, its bed pressure fixed (4.97e-7 sqrt(g H0) at most in the matrix)."""
     from jaxsph.stability import BOX, V_BAR, run_case
 
-    scene = {"obstacles": BOX, "settle": True, "settle_seed": 1,
+    scene = {"obstacles": BOX, "settle": True, "settle_seed": 1, "settle_densities": "continuity",
              "physics_overrides": {"obstacle_backstop": True}}  # fmt: skip
     row = run_case(dict(kind="still", dim=2, nx=10, model="xsph", precision="float64",
                         t_end=10.0, scene=scene), frame_every=0.5)  # fmt: skip
@@ -207,7 +208,7 @@ def test_the_box_by_summation_adds_no_growing_mode_where_the_extrapolation_does(
     to the box's."""
     from jaxsph.stability import BOX, linear_rows
 
-    scene = {"obstacles": BOX, "settle": True, "settle_seed": 0,
+    scene = {"obstacles": BOX, "settle": True, "settle_seed": 0, "settle_densities": "continuity",
              "physics_overrides": {"obstacle_backstop": False}}  # fmt: skip
     (energy,) = linear_rows(nx=(10,), models=("sph",), scene=scene)
     adami_scene = {**scene, "physics_overrides": {"obstacle": "extrapolated",

@@ -24,7 +24,8 @@ def test_settled_tank_is_an_equilibrium_without_a_static_unstable_mode(model, bo
     in 10 s."""
     lattice = linear_modes(hydrostatic(nx=6, model=model, precision="float64"))
     assert lattice.growth > 6.0 and lattice.eigenvalues[0].imag == 0.0
-    sc = hydrostatic(nx=6, model=model, precision="float64", settle=True)
+    sc = hydrostatic(nx=6, model=model, precision="float64", settle=True,
+                     settle_densities="continuity")  # fmt: skip
     assert float(jnp.max(jnp.abs(sc.state.velocity))) == 0.0
     modes = linear_modes(sc)
     assert modes.residual < 1e-6
@@ -42,17 +43,17 @@ def test_settle_leaves_a_saddle_that_the_descent_stops_on():
     unstable mode. From the usual jittered start the probe finds a minimum at once and
     keeps the packing as it was."""
     sc = hydrostatic(nx=6, model="les", precision="float64")
-    saddle, info = settle(sc, jitter=0.0, probe=False)
+    saddle, info = settle(sc, jitter=0.0, probe=False, densities="continuity")
     assert info.escapes == -1
     modes = linear_modes(saddle)
     assert modes.residual < 1e-6 and modes.growth > 6.0 and modes.eigenvalues[0].imag == 0.0
-    left, info = settle(sc, jitter=0.0)
+    left, info = settle(sc, jitter=0.0, densities="continuity")
     assert info.escapes == 1 and info.residual < 1e-6
     modes = linear_modes(left)
     static = modes.eigenvalues[np.abs(modes.eigenvalues.imag) < 1e-6]
     assert static.real.max() < 1e-3 and modes.growth < 0.2
-    probed, info = settle(sc)
-    unprobed, _ = settle(sc, probe=False)
+    probed, info = settle(sc, densities="continuity")
+    unprobed, _ = settle(sc, probe=False, densities="continuity")
     assert info.escapes == 0
     np.testing.assert_array_equal(probed.state.position, unprobed.state.position)
 
@@ -63,7 +64,8 @@ def test_settled_tank_stays_at_rest_for_10_s():
     on the lattice a static mode grows at 6.5/s there (e-folding in 0.15 s); settled,
     max |v| stays below 1e-6 sqrt(g H0). (The bed pressure of a packing is a statistic of its
     disorder, reported across seeds in docs/stability.md, not a bar for 72 particles.)"""
-    sc = hydrostatic(nx=6, model="les", precision="float64", settle=True)
+    sc = hydrostatic(nx=6, model="les", precision="float64", settle=True,
+                     settle_densities="continuity")  # fmt: skip
     res = simulate(sc, t_end=10.0, save_every=1.0, keep_frames=True)
     assert res.frames[-1]["t"] == pytest.approx(10.0)
     v_ref = math.sqrt(sc.config.g * sc.meta["H0"])
@@ -141,6 +143,7 @@ def test_case_file_start_settle_is_the_settled_scene():
     np.testing.assert_array_equal(scene.state.position, ref.state.position)
     np.testing.assert_array_equal(scene.state.density, ref.state.density)
     assert scene.meta["settled"]["seed"] == 2
+    assert scene.meta["settled"]["densities"] == "hydrostatic"  # the default
 
 
 def test_a_recorded_start_settled_with_other_densities_is_not_reused():
@@ -152,7 +155,8 @@ def test_a_recorded_start_settled_with_other_densities_is_not_reused():
     info = Settled(iterations=10, residual=1e-7, jitter=0.1, seed=0, mean_drop_dx=0.0)
     old = SettledStart({k: v for k, v in info._asdict().items() if k != "densities"}, {},
                        np.zeros((1, 2)), np.zeros(1))  # fmt: skip
-    assert start_problem(old, jitter=0.1, seed=0) is None  # a file from before the field
+    # a file from before the field settled by continuity
+    assert start_problem(old, jitter=0.1, seed=0, densities="continuity") is None
     why = start_problem(old, jitter=0.1, seed=0, densities="hydrostatic")
     assert why == "settled with densities continuity, not hydrostatic"
     new = old._replace(fields=info._replace(densities="hydrostatic")._asdict())

@@ -1,6 +1,7 @@
 """A run killed with SIGKILL and continued with ``--resume`` writes the frames and the
 front history of the same run left uninterrupted."""
 
+import json
 import os
 import signal
 import subprocess
@@ -119,6 +120,10 @@ def test_resume_cuts_an_incomplete_frame_and_writes_it_again(tmp_path, capsys, p
     with h5py.File(out, "r+") as f:  # as if killed before the last frame's time was written
         f["frames/t"].resize(2, axis=0)
         f["frames/density"][2] = -1.0
+        # An unsettled run's file may name densities; resume does not read them as --settle's.
+        stored = json.loads(f.attrs["run_args"])
+        assert stored["settle"] is False and stored["settle_densities"] is None
+        f.attrs["run_args"] = json.dumps(dict(stored, settle_densities="continuity"))
         for k in ("front/t", "front/x"):
             f[k].resize(f[k].shape[0] + 1, axis=0)
             f[k][-1] = 99.0
@@ -142,7 +147,8 @@ def test_a_settled_run_resumes_from_its_recorded_start_without_relaxing(
 ):
     """--resume of a --settle run reads the settled start from the file's first frame
     (a 3D settle takes an hour) and writes the frames of the uninterrupted run; a file
-    cut before its first frame is complete settles again."""
+    cut before its first frame is complete settles again. --settle alone relaxes with
+    hydrostatic densities, and the file says so."""
     from jaxsph import packing
     from jaxsph.cli import main
 
@@ -164,6 +170,8 @@ def test_a_settled_run_resumes_from_its_recorded_start_without_relaxing(
         np.testing.assert_array_equal(getattr(again, name), getattr(full, name))
     with h5py.File(out) as f:
         assert f.attrs["settled_seed"] == 3 and f.attrs["settled_iterations"] > 0
+        assert f.attrs["settled_densities"] == "hydrostatic"
+        assert json.loads(f.attrs["run_args"])["settle_densities"] == "hydrostatic"
     with h5py.File(out, "r+") as f:  # killed before its first frame was complete
         f["frames/t"].resize(0, axis=0)
     with pytest.raises(AssertionError, match="relaxed again"):

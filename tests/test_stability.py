@@ -161,7 +161,8 @@ def test_mixed_precision_holds_the_still_tank_that_float32_lets_go():
     over float64 positions and densities, settled in float64, rounded after the pair
     differences and the equation of state) stays below 1e-6 (docs/stability.md)."""
     case = dict(kind="still", dim=2, nx=10, model="les", precision="float32", t_end=1.0,
-                scene={"settle": True, "settle_seed": 1})  # fmt: skip
+                scene={"settle": True, "settle_seed": 1,
+                       "settle_densities": "continuity"})  # fmt: skip
     plain = run_case(case, frame_every=0.5)
     wide = run_case(dict(case, precision="mixed"), frame_every=0.5)
     assert plain["error"] is None and wide["error"] is None
@@ -177,7 +178,12 @@ def test_verlet_with_xsph_continuity_holds_a_float32_tank_that_verlet_alone_lets
     This packing's bed pressure is 5.5 % off under every scheme, so the test holds the
     velocity and the tank, not the pressure."""
     both = {"integrator": "verlet", "continuity": "xsph"}
-    scene = {"settle": True, "settle_seed": 2, "physics_overrides": both}
+    scene = {
+        "settle": True,
+        "settle_seed": 2,
+        "settle_densities": "continuity",
+        "physics_overrides": both,
+    }
     row = run_case(dict(kind="still", dim=2, nx=10, model="les", precision="float32",
                         t_end=10.0, scene=scene))  # fmt: skip
     assert row["error"] is None

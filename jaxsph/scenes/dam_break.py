@@ -3,6 +3,7 @@ the paper's tank (scenes.tank) with one block of water."""
 
 from __future__ import annotations
 
+from jaxsph.packing import DEFAULT_DENSITIES
 from jaxsph.scenes.base import Scene, with_arithmetic
 from jaxsph.scenes.tank import Block, BoxError, lattice_block, tank_scene
 
@@ -32,7 +33,7 @@ def _tank_factory(name: str, *, size, length, doc: str):
         settle_log=None,
         settle_from: str | None = None,
         settle_relaxed: str | None = None,
-        settle_densities: str = "continuity",
+        settle_densities: str = DEFAULT_DENSITIES,
         obstacles=(),
     ) -> Scene:
         if dim not in (2, 3):
@@ -95,8 +96,10 @@ _ARGS = """
     read instead of relaxed again (packing.settle's ``reuse``). settle_relaxed: the file
     of a float64 or mixed run of this tank, settled with the same seed, whose start
     takes the place of the float64 relaxation (packing.settle's ``relaxed``).
-    settle_densities: 'continuity' or 'hydrostatic', packing.settle's ``densities``:
-    with 'hydrostatic' the settled water holds the hydrostatic pressure.
+    settle_densities: 'hydrostatic' (the default) or 'continuity', packing.settle's
+    ``densities``: with 'hydrostatic' the settled water holds the hydrostatic pressure,
+    with 'continuity' the pressure its packing gives (within 1 % of rho0 g H0 at the
+    bed for 4 of 8 seeds at nx = 10).
     nx: particles across L (dx = L / nx). column_width: L in m. dt: s (default: 1e-4 or
     the stability limit). precision: 'float32', 'float64' or 'mixed' (float32
     arithmetic over float64 positions and densities: base.with_arithmetic).
