@@ -12,7 +12,7 @@ import math
 import os
 import sys
 
-from jaxsph.packing import DEFAULT_DENSITIES, DENSITIES, SettleError
+from jaxsph.packing import DEFAULT_DENSITIES, DENSITIES, UNRECORDED_DENSITIES, SettleError
 from jaxsph.scenes.base import PRECISIONS, enable_precision
 
 EXIT_BAD_INPUT = 2
@@ -640,9 +640,8 @@ def _resume_args(a) -> str:
 
     path = a.resume
     try:
-        # A file that records no densities settled by continuity; a run that did not
-        # settle has none, whatever its file stores.
-        stored = {"settle_densities": "continuity", **io.run_args(path)}
+        # A run that did not settle has no densities, whatever its file stores.
+        stored = {"settle_densities": UNRECORDED_DENSITIES, **io.run_args(path)}
         if not stored.get("settle"):
             stored["settle_densities"] = None
     except ValueError as e:

@@ -115,6 +115,9 @@ SADDLE_SEED = 1000
 #: the default, which holds the hydrostatic pressure at every seed (docs/stability.md).
 DENSITIES = ("continuity", "hydrostatic")
 DEFAULT_DENSITIES = "hydrostatic"
+#: How a start recorded without its densities (a run file's settled_*, a matrix row's
+#: scene) is read: as settled by continuity.
+UNRECORDED_DENSITIES = "continuity"
 
 _CACHE: dict = {}
 
@@ -136,7 +139,7 @@ class Settled(NamedTuple):
     seed: int
     mean_drop_dx: float
     escapes: int = -1
-    densities: str = "continuity"  # what a start recorded without the field settled by
+    densities: str = UNRECORDED_DENSITIES
 
 
 def force_config(config: Config) -> Config:

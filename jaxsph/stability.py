@@ -44,7 +44,7 @@ import time
 import numpy as np
 
 from jaxsph.cli import HelpFormatter, UsageError, check_folder
-from jaxsph.packing import DEFAULT_DENSITIES, DENSITIES
+from jaxsph.packing import DEFAULT_DENSITIES, DENSITIES, UNRECORDED_DENSITIES
 from jaxsph.scenes import base
 from jaxsph.state import preset
 
@@ -394,7 +394,7 @@ def _variant(scene: dict) -> str:
     if scene.get("obstacles"):
         parts.append("box")
     if scene.get("settle"):
-        hyd = scene.get("settle_densities", "continuity") == "hydrostatic"
+        hyd = scene.get("settle_densities", UNRECORDED_DENSITIES) == "hydrostatic"
         parts.append(f"settled (seed {scene.get('settle_seed', 0)}"
                      f"{', hydrostatic densities' if hyd else ''})")  # fmt: skip
     parts += [f"{k}={v}" for k, v in {**scene.get("physics_overrides", {}),
@@ -579,7 +579,7 @@ def _glance_key(row: dict):
     # than a Physics field ran that field's default, the paper's.
     ph = row.get("physics", sc.get("physics_overrides", {}))
     scheme = (ph.get("integrator", "pc"), ph.get("continuity", "particle"),
-              sc.get("settle_densities", "continuity"))  # fmt: skip
+              sc.get("settle_densities", UNRECORDED_DENSITIES))  # fmt: skip
     return (row["dim"], row["nx"], row["precision"], scheme,
             row["model"], sc.get("settle_seed", 0))  # fmt: skip
 
