@@ -29,7 +29,7 @@ from jaxsph import gauges, integrate
 from jaxsph.neighbors import Overflow
 from jaxsph.physics import pressure
 from jaxsph.scenes.base import Scene
-from jaxsph.state import Config, State
+from jaxsph.state import Config, Physics, State
 
 
 class SimulationError(RuntimeError):
@@ -141,20 +141,33 @@ def _grow(config: Config, flags: Overflow) -> tuple[Config, str]:
 MAX_CROWDING = 6.0
 
 
+def _unstable_hint(ph: Physics) -> str:
+    """The end of an unstable run's message: the remedy that carried such runs of
+    docs/stability.md through, where the physics is one they needed it for ('' where
+    none is known)."""
+    if ph.xsph and (ph.integrator, ph.continuity) != ("verlet", "xsph"):
+        # The clumping dam breaks (eps = 1; C_S = 0 at Martin & Moyce's scale) to 1 s.
+        return (
+            "; --integrator verlet --continuity xsph carried such runs through "
+            "(docs/stability.md, extreme settings)"
+        )
+    if ph.xsph and not (ph.les or ph.artificial or ph.density_diffusion != "none"):
+        # The `xsph` model's dam break, which stops at 2.5 s without either.
+        return (
+            "; the xsph model damps no particle-scale motion: density diffusion "
+            "(Physics.density_diffusion 'fourtakis') carried its dam break to 10 s with "
+            "the front within 1 %, and a small artificial viscosity (--stabilise, or "
+            "Physics.artificial with alpha 0.01) carried it to rest (docs/stability.md, "
+            "the dam break to 10 s)"
+        )
+    return ""
+
+
 def _check_crowding(config: Config) -> None:
     d = config.dim
     per_cell = (2 * config.grid.reach + 1) * (config.grid.cell / config.dx) ** d
     ball = (math.pi if d == 2 else 4.0 * math.pi / 3.0) * (config.r_list / config.dx) ** d
-    ph = config.physics
-    # Where XSPH runs under the paper's step or continuity: the remedy that carried the
-    # clumping dam breaks of docs/stability.md (eps = 1; C_S = 0 at Martin & Moyce's
-    # scale) to 1 s.
-    hint = ""
-    if ph.xsph and (ph.integrator, ph.continuity) != ("verlet", "xsph"):
-        hint = (
-            "; --integrator verlet --continuity xsph carried such runs through "
-            "(docs/stability.md, extreme settings)"
-        )
+    hint = _unstable_hint(config.physics)
     for name, limit in (("cell_cap", per_cell), ("k_cap", ball)):
         if getattr(config, name) > MAX_CROWDING * limit:
             raise SimulationError(
@@ -382,7 +395,7 @@ def simulate(
                     if every_step:
                         raise SimulationError(
                             f"{where}: a particle moved more than half the skin in one step; "
-                            "dt is too large"
+                            f"dt is too large{_unstable_hint(config.physics)}"
                         )
                     every_step = True
                     say(f"step {step}: {flags}: a particle outran the skin; re-running the "

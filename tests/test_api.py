@@ -44,21 +44,30 @@ def test_overflow_flags_print_their_names():
     assert grown.k_cap > config.k_cap and what.startswith("NEIGHBOR_OVERFLOW: ")
 
 
-def test_clumping_stops_the_run_and_names_the_remedy_only_where_xsph_runs():
+def test_clumping_stops_the_run_and_names_the_remedy_only_where_one_is_known():
     """A cell capacity grown past MAX_CROWDING times what water at rest needs stops the
-    run; with XSPH the line names the step and continuity that carried the clumping
-    runs of docs/stability.md through where the run has the paper's instead, and with
-    the presets' own (`les`) or without XSPH (`sph`) it does not."""
+    run. With XSPH under the paper's step or continuity the line names the presets'
+    step and continuity, which carried the clumping runs of docs/stability.md through;
+    in the `xsph` model, which damps nothing at the particle scale, it names the
+    artificial viscosity that carried its dam break to 10 s; with the `les` preset, or
+    without XSPH (`sph`), it names neither."""
     from jaxsph.driver import SimulationError, adapt
     from jaxsph.state import PAPER_SCHEME
 
-    for model, scheme, hinted in (("les", PAPER_SCHEME, True), ("les", {}, False),
-                                  ("sph", {}, False)):  # fmt: skip
-        config = jaxsph.dam_break(nx=4, model=model, physics_overrides=scheme).config
+    scheme_hint, damping_hint = "--integrator verlet --continuity xsph", "artificial viscosity"
+    for model, overrides, hints in (
+        ("les", PAPER_SCHEME, (True, False)),
+        ("xsph", PAPER_SCHEME, (True, False)),
+        ("les", {}, (False, False)),
+        ("xsph", {}, (False, True)),
+        ("xsph", {"artificial": True}, (False, False)),
+        ("sph", {}, (False, False)),
+    ):
+        config = jaxsph.dam_break(nx=4, model=model, physics_overrides=overrides).config
         crowded = config.replace(cell_cap=10**4)
         with pytest.raises(SimulationError, match="particles are clumping") as e:
             adapt(crowded, int(Overflow.CELL))
-        assert ("--integrator verlet --continuity xsph" in str(e.value)) is hinted
+        assert (scheme_hint in str(e.value), damping_hint in str(e.value)) == hints
 
 
 @pytest.fixture(scope="module")
